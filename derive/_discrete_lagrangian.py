@@ -1,0 +1,110 @@
+"""Discrete Lagrangians and their slot derivatives, by the chain rule through the rule.
+
+For L_d = h sum_i b_i L(q_i, v_i) with q_i = sum_j phi_ij Q_j and v_i = (1/h) sum_j dphi_ij Q_j,
+
+    dL_d/dQ_j = sum_i b_i [ h phi_ij dL/dq(q_i, v_i) + dphi_ij dL/dv(q_i, v_i) ].
+
+L and its partials enter the equations as *named functions* applied at the quadrature points,
+e.g. ``dL_dtheta1(theta1/2 + theta1_next/2, ..., (theta1_next - theta1)/h)``, defined once in
+``DiscreteEquations.functions`` (as unevaluated ``Derivative(L, theta1)``). The solvers take
+these derivatives in CasADi, where they cost milliseconds; sympy's own differentiation of a
+20-link chain takes tens of seconds, and big expressions copied into every quadrature point make
+every later sympy operation slow (DESIGN.md §2). ``DiscreteEquations.explicit()`` expands them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import sympy as sp
+
+from ._equations import NamedFunction
+from ._model import Model
+from ._rules import Rule
+
+__all__ = ["DiscreteLagrangian", "discrete_lagrangian", "continuous_partials", "lagrangian_functions",
+           "LagrangianFunctions"]
+
+
+@dataclass(frozen=True)
+class LagrangianFunctions:
+    """L(q, v) and its partials as named functions (placeholders) with their definitions."""
+
+    L: sp.FunctionClass
+    Lq: tuple[sp.FunctionClass, ...]
+    Lv: tuple[sp.FunctionClass, ...]
+    definitions: dict[str, NamedFunction]
+
+
+def lagrangian_functions(model: Model, prefix: str = "L") -> LagrangianFunctions:
+    """Named placeholders for L, dL/dq_a, dL/dv_a of ``model`` (arguments (q, v))."""
+    L = model.lagrangian
+    args = (*model.q, *model.v)
+    defs = {prefix: NamedFunction(args, L)}
+    Lq, Lv = [], []
+    for syms, out in ((model.q, Lq), (model.v, Lv)):
+        for s in syms:
+            name = f"d{prefix}_d{s}"
+            defs[name] = NamedFunction(args, sp.Derivative(L, s))
+            out.append(sp.Function(name, real=True))
+    return LagrangianFunctions(sp.Function(prefix, real=True), tuple(Lq), tuple(Lv), defs)
+
+
+def continuous_partials(model: Model) -> tuple[tuple[sp.Expr, ...], tuple[sp.Expr, ...]]:
+    """(dL/dq, dL/dv) at the model's own (q, v), as named-function applications."""
+    F = lagrangian_functions(model)
+    qv = (*model.q, *model.v)
+    return tuple(f(*qv) for f in F.Lq), tuple(f(*qv) for f in F.Lv)
+
+
+@dataclass(frozen=True)
+class DiscreteLagrangian:
+    """L_d on one step and its derivatives with respect to each control point.
+
+    Attributes
+    ----------
+    points : list of tuple of Symbol
+        Control points Q_0 (= q_k), interior points, Q_d (= q_{k+1}).
+    value : Expr
+        L_d itself (for display and checks).
+    slot : list of tuple of Expr
+        ``slot[j]`` = dL_d/dQ_j (length n each); ``slot[0]`` is D1 L_d, ``slot[-1]`` is D2 L_d.
+    force : list of tuple of Expr
+        Discrete generalised forces f_j = h sum_i b_i phi_ij F(q_i, v_i, u) on Q_j
+        (f^- = force[0], f^+ = force[-1]); zeros without forces.
+    functions : dict of str to NamedFunction
+        Definitions of the named functions used above.
+    """
+
+    points: list
+    value: sp.Expr
+    slot: list
+    force: list
+    functions: dict
+
+
+def discrete_lagrangian(model: Model, rule: Rule, points: list, h: sp.Symbol) -> DiscreteLagrangian:
+    """Build L_d for ``model`` with ``rule`` on the control points ``points`` (len = degree + 1)."""
+    if len(points) != rule.degree + 1:
+        raise ValueError(f"rule {rule.name} needs {rule.degree + 1} control points, got {len(points)}")
+    n = model.n
+    phi, dphi = rule.tableau()
+    F_ = lagrangian_functions(model)
+    value = sp.S.Zero
+    slot = [[sp.S.Zero] * n for _ in points]
+    force = [[sp.S.Zero] * n for _ in points]
+    for i, b in enumerate(rule.weights):
+        qi = [sum((phi[i][j] * points[j][a] for j in range(len(points))), sp.S.Zero) for a in range(n)]
+        vi = [sum((dphi[i][j] * points[j][a] for j in range(len(points))), sp.S.Zero) / h for a in range(n)]
+        at = dict(zip(model.q, qi)) | dict(zip(model.v, vi))
+        point = (*qi, *vi)
+        Lq = [f(*point) for f in F_.Lq]
+        Lv = [f(*point) for f in F_.Lv]
+        value += h * b * F_.L(*point)
+        F = [f.xreplace(at) for f in model.forces] if model.forces else None
+        for j in range(len(points)):
+            if phi[i][j] == 0 and dphi[i][j] == 0:
+                continue
+            for a in range(n):
+                slot[j][a] += b * (h * phi[i][j] * Lq[a] + dphi[i][j] * Lv[a])
+                if F is not None and phi[i][j] != 0:
+                    force[j][a] += h * b * phi[i][j] * F[a]
+    return DiscreteLagrangian(points, value, [tuple(s) for s in slot], [tuple(f) for f in force], F_.definitions)

@@ -1,0 +1,247 @@
+"""The narrow waist: :class:`DiscreteEquations`, plain sympy data every scheme produces.
+
+One step of any scheme is
+
+    residual(state_k, unknowns_k, inputs_k, params, h) = 0      (solved for unknowns_k)
+    state_{k+1} = update(state_k, unknowns_k, inputs_k, params, h)
+
+Solvers never special-case a scheme: they only read the blocks below.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Iterator, Mapping
+
+import sympy as sp
+
+__all__ = ["Blocks", "DiscreteEquations", "NamedFunction"]
+
+
+@dataclass(frozen=True)
+class NamedFunction:
+    """A function used by name in the equations: ``Function(name)(*actual)`` means ``expr`` with
+    ``args`` replaced by ``actual``. ``expr`` may hold unevaluated first ``Derivative`` nodes."""
+
+    args: tuple[sp.Symbol, ...]
+    expr: sp.Expr
+
+    def expand_at(self, actual) -> sp.Expr:
+        """The explicit sympy value at ``actual`` (derivatives evaluated)."""
+        return self.expr.doit().xreplace(dict(zip(self.args, actual)))
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """An ordered, named set of vectors of sympy objects (symbols or expressions).
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, y = sp.symbols("x y")
+    >>> b = Blocks.of(q=[x, y])
+    >>> b["q"], b.names, b.size
+    ((x, y), ('q',), 2)
+    """
+
+    items: tuple[tuple[str, tuple[sp.Basic, ...]], ...] = ()
+
+    @classmethod
+    def of(cls, **blocks) -> "Blocks":
+        return cls(tuple((k, tuple(sp.sympify(e) for e in v)) for k, v in blocks.items()))
+
+    @classmethod
+    def from_pairs(cls, pairs) -> "Blocks":
+        return cls(tuple((k, tuple(sp.sympify(e) for e in v)) for k, v in pairs))
+
+    def __getitem__(self, name: str) -> tuple[sp.Basic, ...]:
+        for k, v in self.items:
+            if k == name:
+                return v
+        raise KeyError(f"no block {name!r}; blocks are {list(self.names)}")
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.names
+
+    def __iter__(self) -> Iterator[tuple[str, tuple[sp.Basic, ...]]]:
+        return iter(self.items)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(k for k, _ in self.items)
+
+    @property
+    def sizes(self) -> dict[str, int]:
+        return {k: len(v) for k, v in self.items}
+
+    @property
+    def size(self) -> int:
+        return sum(len(v) for _, v in self.items)
+
+    def flat(self) -> tuple[sp.Basic, ...]:
+        """All entries in block order."""
+        return tuple(e for _, v in self.items for e in v)
+
+    def xreplace(self, rule: Mapping) -> "Blocks":
+        return Blocks(tuple((k, tuple(e.xreplace(rule) for e in v)) for k, v in self.items))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class DiscreteEquations:
+    """Discrete equations of one scheme, ready for any solver.
+
+    Attributes
+    ----------
+    name, scheme, reference : str
+        ``name`` names generated code; ``scheme`` e.g. ``"euler_lagrange/midpoint"``.
+    rule : str
+        The discretisation rule; ``order`` its order of accuracy (None if unknown).
+    h : Symbol
+        Time step.
+    state : Blocks of Symbol
+        Carried from step k to k+1.
+    unknowns : Blocks of Symbol
+        Solved for at each step.
+    inputs : Blocks of Symbol
+        Controls u_k held over step k (may be empty).
+    params : tuple of Symbol
+    residual : Matrix
+        One row per unknown; zero at the solution.
+    update : Blocks of Expr
+        The next state, block for block like ``state``.
+    invariants : dict of str to Matrix
+        Diagnostics evaluated at every step from (state_k, unknowns_k, inputs_k): energy,
+        momenta, constraint violation.
+    initial_data : Blocks of Symbol
+        What a user gives to start (e.g. q, v).
+    initial_state, initial_guess : Blocks of Expr
+        The state at k = 0 and a Newton guess for the first unknowns, from ``initial_data``.
+    warm_start : Blocks of Expr
+        Newton guess for the unknowns of step k + 1 from (state_k, unknowns_k).
+    consistency : dict of str to Matrix
+        Expressions of ``initial_data`` that must vanish (constraints on the initial data).
+    notes : tuple of str
+        Human-readable derivation notes (principle, sign conventions).
+    functions : dict of str to NamedFunction
+        Named functions the expressions apply (e.g. ``L`` and ``dL_dtheta``), see
+        :class:`NamedFunction`.
+
+    Notes
+    -----
+    Derivatives of the Lagrangian stay unevaluated inside ``functions`` and are taken in CasADi at
+    compile time, which scales to large systems. :meth:`explicit` expands everything in sympy.
+    """
+
+    name: str
+    scheme: str
+    reference: str
+    rule: str
+    order: int | None
+    h: sp.Symbol
+    state: Blocks
+    unknowns: Blocks
+    inputs: Blocks
+    params: tuple[sp.Symbol, ...]
+    residual: sp.Matrix
+    update: Blocks
+    invariants: dict[str, sp.Matrix] = field(default_factory=dict)
+    initial_data: Blocks
+    initial_state: Blocks
+    initial_guess: Blocks
+    warm_start: Blocks
+    consistency: dict[str, sp.Matrix] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    functions: dict[str, NamedFunction] = field(default_factory=dict)
+
+    def __post_init__(self):
+        problems = []
+        if self.residual.shape != (self.unknowns.size, 1):
+            problems.append(f"residual has shape {self.residual.shape}, expected ({self.unknowns.size}, 1)")
+        if self.update.sizes != self.state.sizes:
+            problems.append(f"update blocks {self.update.sizes} do not match state blocks {self.state.sizes}")
+        if self.initial_state.sizes != self.state.sizes:
+            problems.append(f"initial_state blocks {self.initial_state.sizes} != state {self.state.sizes}")
+        for label, b in (("initial_guess", self.initial_guess), ("warm_start", self.warm_start)):
+            if b.sizes != self.unknowns.sizes:
+                problems.append(f"{label} blocks {b.sizes} != unknowns {self.unknowns.sizes}")
+        step_syms = {*self.state.flat(), *self.unknowns.flat(), *self.inputs.flat(), *self.params, self.h}
+        extra = set()
+        for e in [*self.residual, *self.update.flat()]:
+            extra |= e.free_symbols - step_syms
+        if extra:
+            problems.append(f"step equations use symbols outside state/unknowns/inputs/params/h: {sorted(map(str, extra))}")
+        for fname, fdef in self.functions.items():
+            extra = fdef.expr.free_symbols - set(fdef.args) - set(self.params)
+            if extra:
+                problems.append(f"function {fname} uses symbols outside its arguments and params: {sorted(map(str, extra))}")
+        if problems:
+            from ._model import ModelError
+            raise ModelError(f"DiscreteEquations {self.name!r}", problems)
+
+    # -- views -------------------------------------------------------------------------------
+    def explicit(self) -> "DiscreteEquations":
+        """The same equations with every derivative and substitution expanded by sympy.
+
+        Slow for large systems (that is why the waist keeps them unevaluated); meant for
+        display and for symbolic checks on small ones.
+        """
+        fns = self.functions
+
+        def expand_call(call):
+            return fns[call.func.__name__].expand_at(call.args)
+
+        def is_call(e):
+            return isinstance(e, sp.core.function.AppliedUndef) and e.func.__name__ in fns
+
+        def ex(e):
+            return sp.expand(e.replace(is_call, expand_call).doit()) if isinstance(e, sp.Basic) else e
+
+        def blocks(b: Blocks) -> Blocks:
+            return Blocks(tuple((k, tuple(ex(e) for e in v)) for k, v in b.items))
+
+        return replace(
+            self,
+            residual=self.residual.applyfunc(ex),
+            update=blocks(self.update),
+            invariants={k: m.applyfunc(ex) for k, m in self.invariants.items()},
+            initial_state=blocks(self.initial_state),
+            consistency={k: m.applyfunc(ex) for k, m in self.consistency.items()},
+            initial_guess=blocks(self.initial_guess),
+            warm_start=blocks(self.warm_start),
+            functions={},
+        )
+
+    def equations(self) -> list[sp.Eq]:
+        """The step as a list of sympy equations (residual rows = 0, then the updates)."""
+        eqs = [sp.Eq(r, 0) for r in self.residual]
+        for (name, syms), (_, exprs) in zip(self.state, self.update):
+            eqs += [sp.Eq(sp.Symbol(f"{s}'"), e) for s, e in zip(syms, exprs)]
+        return eqs
+
+    def _repr_latex_(self) -> str:
+        rows = [sp.latex(r) + " &= 0" for r in self.residual]
+        for (name, syms), (_, exprs) in zip(self.state, self.update):
+            rows += [sp.latex(s) + "_{k+1} &= " + sp.latex(e) for s, e in zip(syms, exprs)]
+        head = rf"\text{{{self.scheme} ({self.rule}, order {self.order}); unknowns }}" + \
+            sp.latex(sp.Matrix(self.unknowns.flat()).T)
+        return "$$" + head + r"\\ \begin{aligned}" + r"\\ ".join(rows) + r"\end{aligned}$$"
+
+    def __str__(self) -> str:
+        lines = [f"{self.scheme} [{self.rule}, order {self.order}] for {self.name!r}",
+                 f"  state    {dict(self.state.sizes)}",
+                 f"  unknowns {dict(self.unknowns.sizes)}",
+                 f"  inputs   {dict(self.inputs.sizes)}",
+                 f"  params   {list(self.params)}",
+                 "  residual (= 0):"]
+        lines += [f"    {r}" for r in self.residual]
+        lines.append("  update:")
+        for (name, syms), (_, exprs) in zip(self.state, self.update):
+            lines += [f"    {s}' = {e}" for s, e in zip(syms, exprs)]
+        lines += [f"  note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return (f"DiscreteEquations({self.name!r}, {self.scheme!r}, rule={self.rule!r}, "
+                f"state={dict(self.state.sizes)}, unknowns={dict(self.unknowns.sizes)})")

@@ -1,0 +1,166 @@
+"""Discrete Euler–Lagrange and Lagrange–d'Alembert equations in position–momentum form.
+
+    p_k + D1 L_d(q_k, q_{k+1}) + f^-_k - Dphi(q_k)^T mu_k - A(q_k)^T lam_k = 0
+    dL_d/dQ_j + f_j = 0                                  (interior control points, if any)
+    phi(q_{k+1}) = 0,    A(q_c)(q_{k+1} - q_k) = 0        (discrete constraint set Delta^d)
+    p_{k+1} = D2 L_d(q_k, q_{k+1}) + f^+_k
+
+(DESIGN.md §1.1; Marsden & West 2001 §3.2–3.4; Cortés & Martínez 2001 for Delta^d.)
+"""
+from __future__ import annotations
+
+import sympy as sp
+
+from ._discrete_lagrangian import continuous_partials, discrete_lagrangian, lagrangian_functions
+from ._equations import Blocks, DiscreteEquations
+from ._model import Model, ModelError
+from ._rules import Rule, get_rule
+
+__all__ = ["euler_lagrange", "lagrange_dalembert", "DISCRETE_CONSTRAINTS", "step_symbols"]
+
+#: Where A(q) is evaluated in the discrete constraint A(q_c)(q_{k+1} - q_k) = 0.
+DISCRETE_CONSTRAINTS = ("+", "-", "midpoint")
+
+
+def step_symbols(model: Model, rule: Rule):
+    """Symbols of one step: h, p_k, q_{k+1}, interior control points, inputs."""
+    h = sp.Symbol("h", positive=True)
+    p = tuple(sp.Symbol(f"p_{s}", real=True) for s in model.q)
+    q_next = tuple(sp.Symbol(f"{s}_next", real=True) for s in model.q)
+    interior = [tuple(sp.Symbol(f"{s}_c{j}", real=True) for s in model.q) for j in range(1, rule.degree)]
+    return h, p, q_next, interior
+
+
+def euler_lagrange(model: Model, rule: "str | Rule" = "midpoint") -> DiscreteEquations:
+    """Discrete Euler–Lagrange equations (forced, with holonomic constraints) of ``model``.
+
+    Parameters
+    ----------
+    model : Model
+        Must not have nonholonomic constraints (use :func:`lagrange_dalembert`).
+    rule : str or Rule
+        'midpoint', 'trapezoid', 'left', 'right', 'gauss1', 'gauss2', 'gauss3'.
+
+    Returns
+    -------
+    DiscreteEquations
+        State (q, p); unknowns q_next (and interior points, multipliers ``mu`` for holonomic
+        constraints); initial data (q, v) with p_0 = dL/dv(q_0, v_0).
+
+    Examples
+    --------
+    >>> import sympy as sp, derive
+    >>> q, v = derive.coordinates("theta")
+    >>> g, l = sp.symbols("g l", positive=True)
+    >>> pend = derive.Model(q, v, lagrangian=v[0]**2 / 2 + g / l * sp.cos(q[0]), params=[g, l])
+    >>> eqs = derive.euler_lagrange(pend, "midpoint")
+    >>> eqs.unknowns.names
+    ('q_next',)
+    """
+    if model.nonholonomic:
+        raise ModelError(f"euler_lagrange({model.name!r})", [
+            "the model has nonholonomic constraints; use derive.lagrange_dalembert(model, rule, "
+            "discrete_constraint='+'|'-'|'midpoint') or derive.lagrange_dirac(...)"])
+    return _position_momentum(model, get_rule(rule), discrete_constraint=None, scheme="euler_lagrange")
+
+
+def lagrange_dalembert(model: Model, rule: "str | Rule" = "midpoint",
+                       discrete_constraint: str = "+") -> DiscreteEquations:
+    """Discrete Lagrange–d'Alembert equations for nonholonomic constraints A(q) v = 0.
+
+    Parameters
+    ----------
+    discrete_constraint : {'+', '-', 'midpoint'}
+        The discrete constraint set: A(q_k)(q_{k+1}-q_k) = 0 ('+', Delta^{d+}),
+        A(q_{k+1})(q_{k+1}-q_k) = 0 ('-', Delta^{d-}) or A((q_k+q_{k+1})/2)(q_{k+1}-q_k) = 0.
+        The reaction force is A(q_k)^T lam_k in every case.
+    """
+    if discrete_constraint not in DISCRETE_CONSTRAINTS:
+        raise ValueError(f"discrete_constraint must be one of {DISCRETE_CONSTRAINTS}, got {discrete_constraint!r}")
+    return _position_momentum(model, get_rule(rule), discrete_constraint, scheme="lagrange_dalembert")
+
+
+def _position_momentum(model: Model, rule: Rule, discrete_constraint, scheme: str) -> DiscreteEquations:
+    if model.degenerate:
+        raise ModelError(f"{scheme}({model.name!r})", [
+            "the Lagrangian is degenerate (singular d2L/dv2): the position–momentum step is not "
+            "well posed; use derive.lagrange_dirac(model, ...)"])
+    q, v = model.q, model.v
+    n = model.n
+    h, p, q_next, interior = step_symbols(model, rule)
+    Ld = discrete_lagrangian(model, rule, [q, *interior, q_next], h)
+
+    first = [p[a] + Ld.slot[0][a] + Ld.force[0][a] for a in range(n)]
+    constraint_rows: list[sp.Expr] = []
+    unknowns = [("q_next", q_next)] + [(f"q_c{j + 1}", c) for j, c in enumerate(interior)]
+    invariants: dict[str, sp.Matrix] = {}
+    consistency: dict[str, sp.Matrix] = {}
+
+    if model.holonomic:
+        phi = sp.Matrix(model.holonomic)
+        Dphi = phi.jacobian(q)
+        mu = tuple(sp.Symbol(f"mu_{i}", real=True) for i in range(len(model.holonomic)))
+        reaction = Dphi.T * sp.Matrix(mu)
+        first = [f - reaction[a] for a, f in enumerate(first)]
+        constraint_rows += list(phi.xreplace(dict(zip(q, q_next))))
+        unknowns.append(("mu", mu))
+        invariants["holonomic_violation"] = phi.xreplace(dict(zip(q, q_next)))
+        consistency["holonomic constraint phi(q0)"] = phi
+        consistency["velocity constraint Dphi(q0) v0"] = Dphi * sp.Matrix(v)
+    if model.nonholonomic:
+        A = model.constraint_matrix()
+        lam = tuple(sp.Symbol(f"lam_{i}", real=True) for i in range(A.rows))
+        reaction = A.T * sp.Matrix(lam)
+        first = [f - reaction[a] for a, f in enumerate(first)]
+        at = {"+": dict(zip(q, q)), "-": dict(zip(q, q_next)),
+              "midpoint": {qa: (qa + qn) / 2 for qa, qn in zip(q, q_next)}}[discrete_constraint]
+        dq = sp.Matrix(q_next) - sp.Matrix(q)
+        rows = A.xreplace(at) * dq
+        constraint_rows += list(rows)
+        unknowns.append(("lam", lam))
+        invariants["nonholonomic_violation"] = rows / h
+        consistency["nonholonomic constraint A(q0) v0"] = A * sp.Matrix(v)
+
+    residual = sp.Matrix(first + [Ld.slot[j][a] + Ld.force[j][a]
+                                  for j in range(1, rule.degree) for a in range(n)] + constraint_rows)
+    p_next = tuple(Ld.slot[-1][a] + Ld.force[-1][a] for a in range(n))
+
+    # Step energy E(q_{k+1/2}, (q_{k+1}-q_k)/h): a diagnostic, bounded for symplectic schemes.
+    F = lagrangian_functions(model)
+    mid = tuple((qa + qn) / 2 for qa, qn in zip(q, q_next)) + tuple((qn - qa) / h for qa, qn in zip(q, q_next))
+    E = sum((Lv(*mid) * va for Lv, va in zip(F.Lv, mid[n:])), sp.S.Zero) - F.L(*mid)
+    invariants = {"energy": sp.Matrix([E])} | invariants
+
+    u = model.inputs
+    guess = [("q_next", tuple(qa + h * va for qa, va in zip(q, v)))]
+    guess += [(f"q_c{j + 1}", tuple(qa + sp.Rational(j + 1, rule.degree) * h * va for qa, va in zip(q, v)))
+              for j in range(len(interior))]
+    warm = [("q_next", tuple(2 * qn - qa for qa, qn in zip(q, q_next)))]
+    warm += [(f"q_c{j + 1}", tuple(c + qn - qa for c, qa, qn in zip(cj, q, q_next)))
+             for j, cj in enumerate(interior)]
+    for name, syms in unknowns[1 + len(interior):]:
+        guess.append((name, tuple(sp.S.Zero for _ in syms)))
+        warm.append((name, syms))
+    note = ("holonomic reaction -Dphi(q_k)^T mu_k in the first equation" if model.holonomic else None)
+    return DiscreteEquations(
+        name=model.name,
+        scheme=scheme if discrete_constraint is None else f"{scheme}[{discrete_constraint}]",
+        reference="Marsden & West, Acta Numerica 10 (2001) §3; DESIGN.md §1.1",
+        rule=rule.name,
+        order=rule.order,
+        h=h,
+        state=Blocks.of(q=q, p=p),
+        unknowns=Blocks.from_pairs(unknowns),
+        inputs=Blocks.of(u=u) if u else Blocks(),
+        params=model.params,
+        residual=residual,
+        update=Blocks.of(q=q_next, p=p_next),
+        invariants=invariants,
+        initial_data=Blocks.of(q=q, v=v),
+        initial_state=Blocks.of(q=q, p=continuous_partials(model)[1]),
+        initial_guess=Blocks.from_pairs(guess),
+        warm_start=Blocks.from_pairs(warm),
+        consistency=consistency,
+        notes=tuple(x for x in ("p_0 = dL/dv(q_0, v_0) (continuous Legendre transform)", note) if x),
+        functions=Ld.functions,
+    )

@@ -1,0 +1,120 @@
+"""DiscreteEquations -> CasADi Functions (residual, Jacobian, Newton step, initial data, runs).
+
+Every scheme goes through the same code: the solvers read the waist's blocks, never its scheme.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import sympy as sp
+
+from derive import DiscreteEquations
+
+from ._translate import Translator
+
+__all__ = ["StepFunctions", "build_functions"]
+
+
+@dataclass(frozen=True)
+class StepFunctions:
+    """CasADi Functions of one scheme. Argument conventions (all column vectors):
+
+    ``residual(z, x, u, p, h) -> r`` and ``jacobian(z, x, u, p, h) -> dr/dz``;
+    ``step(x, zg, u, p, h) -> (x_next, zg_next, z, rnorm, inv)`` solves the residual by Newton
+    (code-generable ``fast_newton``, stopping only when max|r| <= tol), then evaluates the update,
+    the residual norm actually reached, the invariants and the next Newton guess;
+    ``init(d, p, h) -> (x0, zg0, consistency)`` maps initial data to the state.
+    """
+
+    eqs: DiscreteEquations
+    residual: ca.Function
+    jacobian: ca.Function
+    step: ca.Function
+    init: ca.Function
+    update: ca.Function
+    invariants: ca.Function
+    invariant_sizes: dict[str, int]
+    consistency_sizes: dict[str, int]
+    tol: float
+    max_iter: int
+
+    @property
+    def sizes(self) -> dict[str, int]:
+        e = self.eqs
+        return {"x": e.state.size, "z": e.unknowns.size, "u": e.inputs.size, "p": len(e.params),
+                "d": e.initial_data.size, "inv": sum(self.invariant_sizes.values()),
+                "cons": sum(self.consistency_sizes.values())}
+
+    def run_function(self, steps: int) -> ca.Function:
+        """The whole ``steps``-step run as one CasADi Function (``mapaccum`` over ``step``).
+
+        ``run(x0, zg0, U, p, h) -> (X, ZG, Z, R, INV)`` with one column per step.
+        """
+        acc = self.step.mapaccum("acc", steps, 2)
+        x0, zg0 = ca.MX.sym("x0", self.step.size_in(0)), ca.MX.sym("zg0", self.step.size_in(1))
+        U = ca.MX.sym("U", self.step.size1_in(2), steps)
+        p, h = ca.MX.sym("p", self.step.size_in(3)), ca.MX.sym("h")
+        out = acc(x0, zg0, U, ca.repmat(p, 1, steps), ca.repmat(h, 1, steps))
+        return ca.Function(f"{self.eqs.name}_run{steps}", [x0, zg0, U, p, h], out,
+                           ["x0", "zg0", "U", "p", "h"], ["X", "ZG", "Z", "R", "INV"])
+
+
+def _sym(name: str, n: int) -> ca.SX:
+    return ca.SX.sym(name, n)
+
+
+def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int = 50) -> StepFunctions:
+    """Translate ``eqs`` to CasADi once and assemble the step functions."""
+    if not (tol > 0):
+        raise ValueError(f"tol must be positive, got {tol!r}")
+    name = eqs.name
+    x, z, u = _sym("x", eqs.state.size), _sym("z", eqs.unknowns.size), _sym("u", eqs.inputs.size)
+    p, h, d = _sym("p", len(eqs.params)), ca.SX.sym("h"), _sym("d", eqs.initial_data.size)
+
+    def bind(symbols, vec):
+        return {s: vec[i] for i, s in enumerate(symbols)}
+
+    step_env = bind(eqs.state.flat(), x) | bind(eqs.unknowns.flat(), z) | bind(eqs.inputs.flat(), u) \
+        | bind(eqs.params, p) | {eqs.h: h}
+    T = Translator(step_env, eqs.functions)
+    r = T(eqs.residual)
+    x_next = T(eqs.update.flat())
+    inv_exprs = [e for m in eqs.invariants.values() for e in m]
+    inv = T(inv_exprs)
+    warm = T(eqs.warm_start.flat())
+
+    init_env = bind(eqs.initial_data.flat(), d) | bind(eqs.params, p) | {eqs.h: h}
+    Ti = Translator(init_env, eqs.functions)
+    x0 = Ti(eqs.initial_state.flat())
+    zg0 = Ti(eqs.initial_guess.flat())
+    cons = Ti([e for m in eqs.consistency.values() for e in m])
+
+    args, names = [z, x, u, p, h], ["z", "x", "u", "p", "h"]
+    residual = ca.Function(f"{name}_residual", args, [r], names, ["r"])
+    jacobian = ca.Function(f"{name}_jacobian", args, [ca.jacobian(r, z)], names, ["drdz"])
+    update = ca.Function(f"{name}_update", args, [x_next], names, ["x_next"])
+    invariants = ca.Function(f"{name}_invariants", args, [inv], names, ["inv"])
+    warm_f = ca.Function(f"{name}_warm", args, [warm], names, ["zg_next"])
+    init = ca.Function(f"{name}_init", [d, p, h], [x0, zg0, cons], ["d", "p", "h"], ["x0", "zg0", "cons"])
+
+    rf = ca.rootfinder(f"{name}_newton", "fast_newton", residual,
+                       {"abstol": tol, "abstolStep": 0.0, "max_iter": max_iter})
+    X, ZG, U, P, H = (ca.MX.sym(n, s) for n, s in
+                      (("x", x.numel()), ("zg", z.numel()), ("u", u.numel()), ("p", p.numel()), ("h", 1)))
+    Z = rf(ZG, X, U, P, H)
+    R = residual(Z, X, U, P, H)
+    rnorm = ca.norm_inf(R) if R.numel() else ca.MX(0)
+    step = ca.Function(f"{name}_step", [X, ZG, U, P, H],
+                       [update(Z, X, U, P, H), warm_f(Z, X, U, P, H), Z, rnorm, invariants(Z, X, U, P, H)],
+                       ["x", "zg", "u", "p", "h"], ["x_next", "zg_next", "z", "rnorm", "inv"])
+    return StepFunctions(
+        eqs=eqs, residual=residual, jacobian=jacobian, step=step, init=init, update=update,
+        invariants=invariants,
+        invariant_sizes={k: m.rows * m.cols for k, m in eqs.invariants.items()},
+        consistency_sizes={k: m.rows * m.cols for k, m in eqs.consistency.items()},
+        tol=tol, max_iter=max_iter)
+
+
+def symbol_index(symbols: tuple[sp.Symbol, ...]) -> dict[str, int]:
+    return {str(s): i for i, s in enumerate(symbols)}

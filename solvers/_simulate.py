@@ -1,0 +1,504 @@
+"""compile() and the Simulator: the N-step loop runs in compiled C (or CasADi's VM).
+
+The C backend compiles CasADi's code for the step (Newton included) together with a small
+driver, ``<name>_run``, that loops over the steps and stops at the first step whose residual
+is above the tolerance or not finite. Python calls it once per trajectory through ctypes, so
+no per-step work crosses into Python.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from derive import DiscreteEquations
+
+from ._codegen import DEFAULT_CFLAGS, CompileError, Library, build_library, find_compiler, warn_fallback
+from ._functions import StepFunctions, build_functions
+
+__all__ = ["compile", "Simulator", "Trajectory", "SolverError", "driver_source"]
+
+
+class SolverError(RuntimeError):
+    """A step failed (residual above tolerance or non-finite). ``trajectory`` holds the steps
+    up to and including the failed one; ``step`` is its index."""
+
+    def __init__(self, msg: str, step: int | None = None, trajectory: "Trajectory | None" = None):
+        super().__init__(msg)
+        self.step = step
+        self.trajectory = trajectory
+
+
+@dataclass
+class Trajectory:
+    """A discrete trajectory: ``traj["q"]`` etc. for state, unknown and input blocks.
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+    h : float
+    states : dict name -> ndarray (N+1, size)
+    unknowns : dict name -> ndarray (N, size), solved at each step (e.g. q_next, multipliers)
+    inputs : dict name -> ndarray (N, size)
+    residual : ndarray (N,)
+        max |residual| reached at each step.
+    invariants : dict name -> ndarray (N,) or (N, size), evaluated at each step
+    params : dict
+    """
+
+    t: np.ndarray
+    h: float
+    states: dict[str, np.ndarray]
+    unknowns: dict[str, np.ndarray]
+    inputs: dict[str, np.ndarray]
+    residual: np.ndarray
+    invariants: dict[str, np.ndarray]
+    params: dict
+    tol: float
+    backend: str
+    wall_time: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        for d in (self.states, self.unknowns, self.inputs):
+            if name in d:
+                return d[name]
+        raise KeyError(f"no block {name!r}; states {list(self.states)}, unknowns {list(self.unknowns)}, "
+                       f"inputs {list(self.inputs)}")
+
+    @property
+    def steps(self) -> int:
+        return len(self.residual)
+
+    @property
+    def max_residual(self) -> float:
+        """Largest Newton residual (max norm) over all steps."""
+        return float(self.residual.max()) if self.residual.size else 0.0
+
+    def __repr__(self) -> str:
+        return (f"Trajectory({self.steps} steps, h={self.h}, backend={self.backend}, "
+                f"max residual {self.max_residual:.2e}, states {list(self.states)})")
+
+
+def driver_source(name: str, sizes: dict[str, int]) -> str:
+    """C source of ``<name>_run``: the step loop around the generated ``<name>_step``."""
+    return f"""/* dmech stepping driver for {name} (generated; do not edit). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include "{name}.h"
+
+#define NX {sizes['x']}
+#define NZ {sizes['z']}
+#define NU {sizes['u']}
+#define NINV {sizes['inv']}
+
+/* Run n steps from state x0 with first Newton guess zg0. U holds n*NU inputs (step-major),
+   P the parameters. Outputs: X (n+1)*NX states, Z n*NZ unknowns, R n residual norms,
+   INV n*NINV invariants. Returns -1 if every step met tol, else the index of the first failed
+   step (its outputs are written; later ones are not). Returns -2 if memory allocation fails. */
+long long {name}_run(long long n, const double* x0, const double* zg0, const double* U,
+                     const double* P, double h, double tol,
+                     double* X, double* Z, double* R, double* INV) {{
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  long long k, i, fail = -1;
+  const casadi_real** arg;
+  casadi_real** res;
+  casadi_int* iw;
+  casadi_real* w;
+  casadi_real zg[NZ + 1], zgn[NZ + 1];
+  int mem;
+  {name}_step_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sz_arg + 1));
+  res = (casadi_real**) malloc(sizeof(casadi_real*) * (sz_res + 1));
+  iw = (casadi_int*) malloc(sizeof(casadi_int) * (sz_iw + 1));
+  w = (casadi_real*) malloc(sizeof(casadi_real) * (sz_w + 1));
+  if (!arg || !res || !iw || !w) {{ free(arg); free(res); free(iw); free(w); return -2; }}
+  {name}_step_incref();
+  mem = {name}_step_checkout();
+  memcpy(X, x0, sizeof(double) * NX);
+  memcpy(zg, zg0, sizeof(double) * NZ);
+  for (k = 0; k < n; ++k) {{
+    arg[0] = X + k * NX; arg[1] = zg; arg[2] = U + k * NU; arg[3] = P; arg[4] = &h;
+    res[0] = X + (k + 1) * NX; res[1] = zgn; res[2] = Z + k * NZ; res[3] = R + k; res[4] = INV + k * NINV;
+    if ({name}_step(arg, res, iw, w, mem)) {{ fail = k; break; }}
+    if (!(R[k] <= tol)) {{ fail = k; break; }}          /* also catches NaN */
+    for (i = 0; i < NX; ++i) if (!isfinite(X[(k + 1) * NX + i])) break;
+    if (i < NX) {{ fail = k; break; }}
+    memcpy(zg, zgn, sizeof(double) * NZ);
+  }}
+  {name}_step_release(mem);
+  {name}_step_decref();
+  free(arg); free(res); free(iw); free(w);
+  return fail;
+}}
+"""
+
+
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+class Simulator:
+    """Compiled discrete equations: run trajectories, evaluate residuals, linearise steps.
+
+    Build with :func:`compile`. ``backend`` is ``'c'`` (generated C, loop in C) or ``'vm'``
+    (CasADi's virtual machine, loop in ``mapaccum`` chunks).
+    """
+
+    def __init__(self, functions: StepFunctions, backend: str, library: Library | None):
+        self.functions = functions
+        self.eqs: DiscreteEquations = functions.eqs
+        self.backend = backend
+        self.library = library
+        self.tol = functions.tol
+        self._sizes = functions.sizes
+        self._run_c = None
+        if library is not None:
+            f = getattr(library.cdll, f"{self.eqs.name}_run")
+            f.restype = ctypes.c_longlong
+            f.argtypes = [ctypes.c_longlong, _D, _D, _D, _D, ctypes.c_double, ctypes.c_double, _D, _D, _D, _D]
+            self._run_c = f
+            self.step = library.external(f"{self.eqs.name}_step")
+            self.init = library.external(f"{self.eqs.name}_init")
+            self.residual = library.external(f"{self.eqs.name}_residual")
+            self.jacobian = library.external(f"{self.eqs.name}_jacobian")
+        else:
+            self.step, self.init = functions.step, functions.init
+            self.residual, self.jacobian = functions.residual, functions.jacobian
+        self._chunks: dict[int, ca.Function] = {}
+
+    def __repr__(self) -> str:
+        where = f", library={self.library.path}" if self.library else ""
+        return f"Simulator({self.eqs.name!r}, {self.eqs.scheme}/{self.eqs.rule}, backend={self.backend!r}{where})"
+
+    # -- argument handling ---------------------------------------------------------------------
+    def param_vector(self, params: Mapping | None) -> np.ndarray:
+        """Parameter values in the equations' order; keys are Symbols or their names."""
+        params = dict(params or {})
+        by_name = {str(k): v for k, v in params.items()}
+        names = [str(s) for s in self.eqs.params]
+        missing = [n for n in names if n not in by_name]
+        unknown = [n for n in by_name if n not in names]
+        problems = []
+        if missing:
+            problems.append(f"missing values for parameters {missing}")
+        if unknown:
+            problems.append(f"unknown parameters {unknown} (the model's are {names})")
+        if problems:
+            raise ValueError("params: " + "; ".join(problems))
+        vec = np.array([float(by_name[n]) for n in names], dtype=float)
+        if not np.all(np.isfinite(vec)):
+            bad = [n for n, x in zip(names, vec) if not math.isfinite(x)]
+            raise ValueError(f"params: non-finite values for {bad}")
+        return vec
+
+    def _initial(self, initial: Mapping[str, object], p: np.ndarray, h: float, check: bool):
+        names = self.eqs.initial_data.names
+        sizes = self.eqs.initial_data.sizes
+        given = {k[:-1] if k.endswith("0") and k[:-1] in names else k: v for k, v in initial.items()}
+        missing = [f"{n}0" for n in names if n not in given]
+        unknown = [k for k in given if k not in names]
+        if missing or unknown:
+            raise ValueError(f"initial data: expected {[n + '0' for n in names]}"
+                             + (f"; missing {missing}" if missing else "")
+                             + (f"; unknown {unknown}" if unknown else ""))
+        parts = []
+        for n in names:
+            a = np.asarray(given[n], dtype=float).reshape(-1)
+            if a.size != sizes[n]:
+                raise ValueError(f"initial data {n}0 has {a.size} entries, expected {sizes[n]}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"initial data {n}0 is not finite: {a}")
+            parts.append(a)
+        d = np.concatenate(parts) if parts else np.zeros(0)
+        x0, zg0, cons = (np.asarray(o, dtype=float).reshape(-1) for o in self.init(d, p, h))
+        if check and cons.size:
+            i = 0
+            for cname, size in self.functions.consistency_sizes.items():
+                val = cons[i:i + size]
+                i += size
+                if np.max(np.abs(val)) > 1e-9:
+                    raise ValueError(
+                        f"initial data violate the {cname}: residual {val} (max {np.max(np.abs(val)):.2e} > 1e-9). "
+                        "Give initial data on the constraint set (project them yourself), or pass "
+                        "check_initial=False to start from them anyway.")
+        return x0, zg0
+
+    def _inputs(self, u, steps: int) -> np.ndarray:
+        nu = self._sizes["u"]
+        if nu == 0:
+            if u is not None and np.asarray(u).size:
+                raise ValueError("u given but the equations have no inputs")
+            return np.zeros((steps, 0))
+        if u is None:
+            raise ValueError(f"the equations have {nu} inputs {list(self.eqs.inputs.flat())}; pass u= "
+                             f"with shape ({steps}, {nu}) or ({nu},) for a constant input")
+        U = np.asarray(u, dtype=float)
+        if U.shape == (nu,):
+            U = np.tile(U, (steps, 1))
+        elif U.ndim == 1 and nu == 1 and U.size == steps:
+            U = U.reshape(steps, 1)
+        if U.shape != (steps, nu):
+            raise ValueError(f"u has shape {np.asarray(u).shape}; expected ({steps}, {nu}) or ({nu},)")
+        if not np.all(np.isfinite(U)):
+            raise ValueError("u contains non-finite values")
+        return np.ascontiguousarray(U)
+
+    # -- running -------------------------------------------------------------------------------
+    def run(self, *, h: float, steps: int, params: Mapping | None = None, u=None,
+            state0: Mapping[str, object] | None = None, check_initial: bool = True, **initial) -> Trajectory:
+        """Simulate ``steps`` steps of size ``h``.
+
+        Parameters
+        ----------
+        h : float
+            Time step (> 0).
+        steps : int
+        params : dict
+            Values for every parameter (keys: Symbols or names).
+        u : array (steps, n_u) or (n_u,), optional
+            Inputs held over each step; required when the equations have inputs.
+        state0 : dict, optional
+            Start from this state (block name -> values) instead of initial data.
+        check_initial : bool
+            Check the initial data against the constraints (default True).
+        **initial
+            Initial data by block name with a trailing 0, e.g. ``q0=..., v0=...``.
+
+        Returns
+        -------
+        Trajectory
+
+        Raises
+        ------
+        SolverError
+            If a step's Newton residual is above tolerance or non-finite; the message names the
+            step and the partial trajectory is attached.
+        """
+        h, steps = self._check_step(h, steps)
+        p = self.param_vector(params)
+        if state0 is not None:
+            if initial:
+                raise ValueError("give either state0= or initial data, not both")
+            x0 = np.concatenate([np.asarray(state0[n], dtype=float).reshape(-1) for n in self.eqs.state.names])
+            _, zg0 = self._initial({f"{n}0": np.zeros(s) for n, s in self.eqs.initial_data.sizes.items()},
+                                   p, h, check=False)
+            zg0 = self._guess_from_state(x0, zg0)
+        else:
+            x0, zg0 = self._initial(initial, p, h, check_initial)
+        U = self._inputs(u, steps)
+        t0 = time.perf_counter()
+        X, Z, R, INV, fail = (self._run_compiled if self._run_c else self._run_vm)(x0, zg0, U, p, h, steps)
+        wall = time.perf_counter() - t0
+        traj = self._trajectory(X, Z, R, INV, U, p, h, wall, upto=None if fail < 0 else fail + 1)
+        if fail >= 0:
+            r = R[fail]
+            what = "is not finite" if not math.isfinite(r) or not np.all(np.isfinite(X[fail + 1])) \
+                else f"{r:.3e} is above tol = {self.tol:.1e}"
+            raise SolverError(
+                f"{self.eqs.name}: Newton failed at step {fail} (t = {fail * h:.6g}): the residual {what} "
+                f"after {self.functions.max_iter} iterations. Try a smaller h, a looser tol "
+                f"(solvers.compile(eqs, tol=...)), or check the parameters and initial data.",
+                step=fail, trajectory=traj)
+        return traj
+
+    def run_batch(self, *, h: float, steps: int, params: Mapping | None = None, u=None,
+                  check_initial: bool = True, **initial) -> list[Trajectory]:
+        """Run one trajectory per row of the initial data (e.g. ``q0`` of shape (B, n)).
+
+        Each trajectory runs entirely in compiled code; the batch loop is over whole runs.
+        """
+        arrays = {k: np.atleast_2d(np.asarray(v, dtype=float)) for k, v in initial.items()}
+        counts = {k: a.shape[0] for k, a in arrays.items()}
+        if len(set(counts.values())) > 1:
+            raise ValueError(f"run_batch: initial data have different batch sizes {counts}")
+        B = next(iter(counts.values())) if counts else 0
+        return [self.run(h=h, steps=steps, params=params, u=u, check_initial=check_initial,
+                         **{k: a[b] for k, a in arrays.items()}) for b in range(B)]
+
+    def _guess_from_state(self, x0, zg0):
+        """First Newton guess when starting from a state: q_next = q (the rest from ``zg0``)."""
+        out = zg0.copy()
+        st, un = self.eqs.state, self.eqs.unknowns
+        if "q" in st.names and "q_next" in un.names:
+            def offset(blocks, name):
+                return sum(size for n, size in blocks.sizes.items() if n != name and
+                           blocks.names.index(n) < blocks.names.index(name))
+            i, j, nq = offset(st, "q"), offset(un, "q_next"), len(st["q"])
+            out[j:j + nq] = x0[i:i + nq]
+        return out
+
+    @staticmethod
+    def _check_step(h, steps):
+        if not (isinstance(h, (int, float, np.floating)) and math.isfinite(h) and h > 0):
+            raise ValueError(f"h must be a positive finite number, got {h!r}")
+        if not (isinstance(steps, (int, np.integer)) and steps >= 1):
+            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        return float(h), int(steps)
+
+    def _run_compiled(self, x0, zg0, U, p, h, steps):
+        s = self._sizes
+        X = np.empty((steps + 1, s["x"]))
+        Z = np.empty((steps, s["z"]))
+        R = np.empty(steps)
+        INV = np.empty((steps, s["inv"]))
+        ptr = lambda a: np.ascontiguousarray(a, dtype=float).ctypes.data_as(_D)  # noqa: E731
+        x0c, zgc, Uc, pc = (np.ascontiguousarray(a, dtype=float) for a in (x0, zg0, U, p))
+        fail = self._run_c(steps, ptr(x0c), ptr(zgc), ptr(Uc) if Uc.size else ptr(np.zeros(1)),
+                           ptr(pc) if pc.size else ptr(np.zeros(1)), h, self.tol,
+                           X.ctypes.data_as(_D), Z.ctypes.data_as(_D), R.ctypes.data_as(_D),
+                           INV.ctypes.data_as(_D) if INV.size else ptr(np.zeros(1)))
+        if fail == -2:
+            raise MemoryError("the compiled driver could not allocate its work arrays")
+        return X, Z, R, INV, int(fail)
+
+    def _chunk(self, n: int) -> ca.Function:
+        if n not in self._chunks:
+            self._chunks[n] = self.functions.run_function(n)
+        return self._chunks[n]
+
+    def _run_vm(self, x0, zg0, U, p, h, steps, chunk: int = 1000):
+        s = self._sizes
+        X = np.empty((steps + 1, s["x"]))
+        Z = np.empty((steps, s["z"]))
+        R = np.empty(steps)
+        INV = np.empty((steps, s["inv"]))
+        X[0] = x0
+        x, zg, k = x0, zg0, 0
+        while k < steps:
+            n = min(chunk, steps - k)
+            f = self._chunk(n)
+            Xc, ZGc, Zc, Rc, INVc = (np.asarray(o) for o in f(x, zg, U[k:k + n].T.reshape(s["u"], n), p, h))
+            X[k + 1:k + n + 1] = Xc.T.reshape(n, s["x"])
+            Z[k:k + n] = Zc.T.reshape(n, s["z"])
+            R[k:k + n] = Rc.reshape(n)
+            INV[k:k + n] = INVc.T.reshape(n, s["inv"])
+            bad = ~(R[k:k + n] <= self.tol) | ~np.all(np.isfinite(X[k + 1:k + n + 1]), axis=1)
+            if bad.any():
+                return X, Z, R, INV, k + int(np.argmax(bad))
+            x, zg = X[k + n], ZGc[:, -1]
+            k += n
+        return X, Z, R, INV, -1
+
+    def _trajectory(self, X, Z, R, INV, U, p, h, wall, upto):
+        n = len(R) if upto is None else upto
+        e = self.eqs
+
+        def split(arr, blocks, rows):
+            out, i = {}, 0
+            for name, size in blocks.items():
+                out[name] = arr[:rows, i:i + size]
+                i += size
+            return out
+
+        inv, i = {}, 0
+        for name, size in self.functions.invariant_sizes.items():
+            a = INV[:n, i:i + size]
+            inv[name] = a[:, 0] if size == 1 else a
+            i += size
+        return Trajectory(
+            t=h * np.arange(n + 1), h=h, states=split(X, e.state.sizes, n + 1),
+            unknowns=split(Z, e.unknowns.sizes, n), inputs=split(U, e.inputs.sizes, n), residual=R[:n].copy(),
+            invariants=inv, params=dict(zip(map(str, e.params), p)), tol=self.tol, backend=self.backend,
+            wall_time=wall)
+
+    # -- local analysis ------------------------------------------------------------------------
+    def step_map(self, x, u, params, h, zg=None):
+        """One step from state ``x``: returns (x_next, z)."""
+        p = self.param_vector(params)
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if zg is None:
+            zg = self._guess_from_state(x, np.zeros(self._sizes["z"]))
+        u = np.zeros(0) if self._sizes["u"] == 0 else np.asarray(u, dtype=float).reshape(-1)
+        xn, _, z, r, _ = self.functions.step(x, zg, u, p, float(h))
+        if not float(r) <= self.tol:
+            raise SolverError(f"step_map: Newton residual {float(r):.2e} above tol {self.tol:.1e}")
+        return np.asarray(xn).reshape(-1), np.asarray(z).reshape(-1)
+
+    def linearize(self, x, u, params, h, zg=None):
+        """Jacobians A = dx_{k+1}/dx_k, B = dx_{k+1}/du_k of the step map at (x, u).
+
+        Computed by implicit differentiation of the residual (CasADi differentiates through the
+        Newton solve with the implicit function theorem), not by finite differences.
+        """
+        f = self.functions
+        xs, us = ca.MX.sym("x", self._sizes["x"]), ca.MX.sym("u", self._sizes["u"])
+        zs, ps, hs = ca.MX.sym("zg", self._sizes["z"]), ca.MX.sym("p", self._sizes["p"]), ca.MX.sym("h")
+        xn = f.step(xs, zs, us, ps, hs)[0]
+        J = ca.Function("lin", [xs, zs, us, ps, hs], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+        p = self.param_vector(params)
+        x = np.asarray(x, dtype=float).reshape(-1)
+        _, z = self.step_map(x, u, params, h, zg)
+        u = np.zeros(0) if self._sizes["u"] == 0 else np.asarray(u, dtype=float).reshape(-1)
+        A, B = J(x, z, u, p, float(h))
+        return np.asarray(A), np.asarray(B)
+
+
+def compile(eqs: DiscreteEquations, *, backend: str = "c", tol: float = 1e-12, max_iter: int = 50,
+            directory: str | Path | None = None, cflags: Sequence[str] = DEFAULT_CFLAGS) -> Simulator:
+    """Compile discrete equations into a :class:`Simulator`.
+
+    Parameters
+    ----------
+    eqs : DiscreteEquations
+    backend : {'c', 'vm', 'auto'}
+        'c' generates C through CasADi and compiles it (error if there is no compiler); 'vm' uses
+        CasADi's virtual machine; 'auto' tries C and falls back to the VM with a warning.
+    tol : float
+        Newton stops only when max|residual| <= tol; every step is checked against it.
+    max_iter : int
+        Newton iterations per step before the step is declared failed.
+    directory : path, optional
+        Where generated code and libraries go (default ``generated/cache``, or ``$DMECH_CACHE``).
+    cflags : sequence of str
+
+    Examples
+    --------
+    >>> import derive, solvers
+    >>> ex = derive.models.pendulum()
+    >>> sim = solvers.compile(derive.euler_lagrange(ex.model), backend="vm")
+    >>> traj = sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=100, params=ex.params)
+    >>> traj["q"].shape
+    (101, 1)
+    """
+    if backend not in ("c", "vm", "auto"):
+        raise ValueError(f"backend must be 'c', 'vm' or 'auto', got {backend!r}")
+    if not isinstance(eqs, DiscreteEquations):
+        raise TypeError(f"compile() takes DiscreteEquations (from derive.euler_lagrange etc.), got {type(eqs).__name__}")
+    functions = build_functions(eqs, tol=tol, max_iter=max_iter)
+    if backend == "vm":
+        return Simulator(functions, "vm", None)
+    if backend == "auto" and find_compiler() is None:
+        warn_fallback("no C compiler found")
+        return Simulator(functions, "vm", None)
+    f = functions
+    lib = build_library(
+        [f.step, f.init, f.residual, f.jacobian, f.update, f.invariants], eqs.name,
+        extra_sources={f"{eqs.name}_run.c": driver_source(eqs.name, f.sizes)},
+        manifest=manifest(eqs, f), directory=directory, cflags=cflags)
+    return Simulator(functions, "c", lib)
+
+
+def manifest(eqs: DiscreteEquations, f: StepFunctions) -> dict:
+    """Layout and provenance written next to the generated code."""
+    return {
+        "scheme": eqs.scheme, "rule": eqs.rule, "order": eqs.order, "reference": eqs.reference,
+        "tol": f.tol, "max_iter": f.max_iter,
+        "layout": {
+            "x (state)": {k: [str(s) for s in v] for k, v in eqs.state},
+            "z (unknowns)": {k: [str(s) for s in v] for k, v in eqs.unknowns},
+            "u (inputs)": {k: [str(s) for s in v] for k, v in eqs.inputs},
+            "p (params)": [str(s) for s in eqs.params],
+            "d (initial data)": {k: [str(s) for s in v] for k, v in eqs.initial_data},
+            "inv (invariants)": f.invariant_sizes,
+        },
+        "driver": f"long long {eqs.name}_run(n, x0, zg0, U, P, h, tol, X, Z, R, INV): -1 on success, "
+                  "else the first failed step",
+    }
+

@@ -1,0 +1,187 @@
+"""sympy -> CasADi SX translation, with derivatives taken in CasADi.
+
+The waist applies *named functions* (``DiscreteEquations.functions``), e.g. ``dL_dq1(a, b)``,
+whose definitions may hold unevaluated ``Derivative(f, x)`` (first order, x a Symbol).
+Derivatives of one ``f`` are computed together by a single ``ca.jacobian``; all named functions
+sharing an argument list are translated once, as one SX vector, and substituted at each distinct
+call site in one ``ca.substitute``, so their shared subexpressions stay shared (one substitution
+per entry would copy the graph n times). Every node is translated once (memo on the sympy node).
+"""
+from __future__ import annotations
+
+import sys
+from collections import defaultdict
+from typing import Iterable, Mapping
+
+import casadi as ca
+import sympy as sp
+
+__all__ = ["Translator", "TranslationError"]
+
+
+class TranslationError(ValueError):
+    """A sympy expression uses something that cannot be compiled."""
+
+
+_UNARY = {
+    sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.asin: ca.asin, sp.acos: ca.acos,
+    sp.atan: ca.atan, sp.sinh: ca.sinh, sp.cosh: ca.cosh, sp.tanh: ca.tanh, sp.asinh: ca.asinh,
+    sp.acosh: ca.acosh, sp.atanh: ca.atanh, sp.exp: ca.exp, sp.log: ca.log, sp.Abs: ca.fabs,
+    sp.sign: ca.sign, sp.floor: ca.floor, sp.ceiling: ca.ceil, sp.erf: ca.erf,
+}
+
+
+class Translator:
+    """Translate sympy expressions to SX given a binding of sympy Symbols to SX.
+
+    Parameters
+    ----------
+    env : mapping Symbol -> SX scalar
+        Bound symbols (the inputs of the function being built). Unbound symbols (the arguments
+        of named functions) get fresh SX symbols; if one survives into an output, building the
+        CasADi Function fails (that is a derivation bug, not a user error).
+    functions : mapping name -> NamedFunction, optional
+    """
+
+    def __init__(self, env: Mapping[sp.Symbol, ca.SX], functions: Mapping | None = None):
+        self.env: dict[sp.Basic, ca.SX] = dict(env)
+        self.memo: dict[sp.Basic, ca.SX] = {}
+        self.functions = dict(functions or {})
+        self._deriv_vars: dict[sp.Basic, list[sp.Symbol]] = defaultdict(list)
+        self._by_signature: dict[tuple, list[str]] = defaultdict(list)
+        for name, f in self.functions.items():
+            self._by_signature[f.args].append(name)
+        self._signature_sx: dict[tuple, ca.SX] = {}
+        self._calls: dict[tuple, ca.SX] = {}
+        self._scan([f.expr for f in self.functions.values()])
+
+    # -- public --------------------------------------------------------------------------------
+    def __call__(self, exprs: Iterable[sp.Basic]) -> ca.SX:
+        """Translate a sequence of scalar expressions into an SX column vector."""
+        exprs = [sp.sympify(e) for e in exprs]
+        self._scan(exprs)
+        old = sys.getrecursionlimit()
+        sys.setrecursionlimit(max(old, 20000))
+        try:
+            out = [self._t(e) for e in exprs]
+        finally:
+            sys.setrecursionlimit(old)
+        return ca.vertcat(*out) if out else ca.SX(0, 1)
+
+    # -- internals -----------------------------------------------------------------------------
+    def _scan(self, exprs):
+        """Find Derivative and Subs nodes so they can be evaluated in groups."""
+        seen = set()
+        stack = list(exprs)
+        while stack:
+            e = stack.pop()
+            if e in seen or not isinstance(e, sp.Basic):
+                continue
+            seen.add(e)
+            if isinstance(e, sp.Derivative):
+                f, *vs = e.args
+                for v, cnt in vs:
+                    if cnt != 1 or not isinstance(v, sp.Symbol) or len(vs) != 1:
+                        raise TranslationError(f"only first derivatives by one symbol are supported: {e}")
+                    if v not in self._deriv_vars[f]:
+                        self._deriv_vars[f].append(v)
+            stack.extend(e.args)
+
+    def _symbol(self, s: sp.Symbol) -> ca.SX:
+        if s not in self.env:
+            self.env[s] = ca.SX.sym(str(s))
+        return self.env[s]
+
+    def _t(self, e: sp.Basic) -> ca.SX:
+        if e in self.memo:
+            return self.memo[e]
+        r = self._translate(e)
+        self.memo[e] = r
+        return r
+
+    def _translate(self, e: sp.Basic) -> ca.SX:
+        if isinstance(e, sp.Symbol):
+            return self._symbol(e)
+        if e.is_Number or isinstance(e, sp.NumberSymbol):
+            if not e.is_real:
+                raise TranslationError(f"non-real constant {e} cannot be compiled")
+            return ca.SX(float(e))
+        if isinstance(e, sp.Add):
+            acc = self._t(e.args[0])
+            for a in e.args[1:]:
+                acc = acc + self._t(a)
+            return acc
+        if isinstance(e, sp.Mul):
+            acc = self._t(e.args[0])
+            for a in e.args[1:]:
+                acc = acc * self._t(a)
+            return acc
+        if isinstance(e, sp.Pow):
+            b, x = e.args
+            tb = self._t(b)
+            if x == sp.S.Half:
+                return ca.sqrt(tb)
+            if x == -sp.S.Half:
+                return 1 / ca.sqrt(tb)
+            if x.is_Integer:
+                k = int(x)
+                if k == -1:
+                    return 1 / tb
+                if k == 2:
+                    return tb * tb
+                return ca.constpow(tb, k)
+            return tb ** self._t(x)
+        if e.func in _UNARY:
+            return _UNARY[e.func](self._t(e.args[0]))
+        if isinstance(e, sp.atan2):
+            return ca.atan2(self._t(e.args[0]), self._t(e.args[1]))
+        if isinstance(e, (sp.Min, sp.Max)):
+            op = ca.fmin if isinstance(e, sp.Min) else ca.fmax
+            acc = self._t(e.args[0])
+            for a in e.args[1:]:
+                acc = op(acc, self._t(a))
+            return acc
+        if isinstance(e, sp.Piecewise):
+            acc = None
+            for expr, cond in reversed(e.args):
+                val = self._t(expr)
+                acc = val if (cond == sp.true or acc is None) else ca.if_else(self._t(cond), val, acc)
+            return acc
+        if isinstance(e, sp.core.relational.Relational):
+            a, b = self._t(e.lhs), self._t(e.rhs)
+            ops = {sp.StrictLessThan: a < b, sp.LessThan: a <= b, sp.StrictGreaterThan: a > b,
+                   sp.GreaterThan: a >= b}
+            if type(e) in ops:
+                return ops[type(e)]
+        if isinstance(e, sp.Derivative):
+            return self._derivative(e)
+        if isinstance(e, sp.core.function.AppliedUndef) and e.func.__name__ in self.functions:
+            return self._call(e)
+        raise TranslationError(
+            f"cannot compile {type(e).__name__} in {e}; supported: arithmetic, powers, elementary "
+            "functions, atan2, Min/Max, Piecewise, first Derivative, named functions")
+
+    def _derivative(self, e: sp.Derivative) -> ca.SX:
+        f = e.args[0]
+        vars_ = self._deriv_vars[f]
+        fx = self._t(f)
+        xs = ca.vertcat(*[self._symbol(v) for v in vars_])
+        grad = ca.jacobian(fx, xs)
+        for i, v in enumerate(vars_):
+            self.memo[sp.Derivative(f, v)] = grad[0, i]
+        return self.memo[e]
+
+    def _call(self, e) -> ca.SX:
+        key = (e.func.__name__, e.args)
+        if key in self._calls:
+            return self._calls[key]
+        sig = self.functions[e.func.__name__].args
+        names = self._by_signature[sig]
+        if sig not in self._signature_sx:
+            self._signature_sx[sig] = ca.vertcat(*[self._t(self.functions[n].expr) for n in names])
+        old = ca.vertcat(*[self._symbol(a) for a in sig])
+        new = ca.vertcat(*[self._t(a) for a in e.args])
+        out = ca.substitute(self._signature_sx[sig], old, new)
+        for i, n in enumerate(names):
+            self._calls[(n, e.args)] = out[i]
+        return self._calls[key]
