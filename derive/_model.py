@@ -231,7 +231,15 @@ def _velocity_hessian_singular(L: sp.Expr, q, v, params, samples: int = 2) -> bo
     import numpy as np
 
     n = len(v)
-    f = sp.lambdify([*q, *v, *params], L, modules="numpy")
+    f_vec = sp.lambdify([*q, *v, *params], L, modules=["numpy", "scipy"])
+    f_scalar = sp.lambdify([*q, *v, *params], L, modules=["math", "mpmath"])
+
+    def f(*args):
+        try:
+            return np.asarray(f_vec(*args), dtype=float)
+        except (TypeError, ValueError, NameError):  # a function numpy cannot vectorise
+            return np.array([float(f_scalar(*a)) for a in zip(*np.broadcast_arrays(*args))])
+
     rng = np.random.default_rng(12345)
     d = 1e-4
     for _ in range(samples):

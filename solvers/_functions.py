@@ -99,7 +99,7 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
     init = ca.Function(f"{name}_init", [d, p, h], [x0, zg0, cons], ["d", "p", "h"], ["x0", "zg0", "cons"])
 
     rf = ca.rootfinder(f"{name}_newton", "fast_newton", residual,
-                       {"abstol": tol, "abstolStep": 0.0, "max_iter": max_iter})
+                       {"abstol": tol, "abstolStep": 0.0, "max_iter": max_iter, "error_on_fail": False})
     X, ZG, U, P, H = (ca.MX.sym(n, s) for n, s in
                       (("x", x.numel()), ("zg", z.numel()), ("u", u.numel()), ("p", p.numel()), ("h", 1)))
     Z = rf(ZG, X, U, P, H)

@@ -22,7 +22,7 @@ from derive import DiscreteEquations
 from ._codegen import DEFAULT_CFLAGS, CompileError, Library, build_library, find_compiler, warn_fallback
 from ._functions import StepFunctions, build_functions
 
-__all__ = ["compile", "Simulator", "Trajectory", "SolverError", "driver_source"]
+__all__ = ["compile", "export_c", "Simulator", "Trajectory", "SolverError", "driver_source"]
 
 
 class SolverError(RuntimeError):
@@ -299,12 +299,15 @@ class Simulator:
         traj = self._trajectory(X, Z, R, INV, U, p, h, wall, upto=None if fail < 0 else fail + 1)
         if fail >= 0:
             r = R[fail]
-            what = "is not finite" if not math.isfinite(r) or not np.all(np.isfinite(X[fail + 1])) \
-                else f"{r:.3e} is above tol = {self.tol:.1e}"
+            if not math.isfinite(r) or not np.all(np.isfinite(X[fail + 1])):
+                what = ("is not finite: the Newton system is singular (e.g. dependent or degenerate "
+                        "constraints, a singular mass matrix) or the dynamics overflowed")
+            else:
+                what = f"{r:.3e} is above tol = {self.tol:.1e} after {self.functions.max_iter} iterations"
             raise SolverError(
-                f"{self.eqs.name}: Newton failed at step {fail} (t = {fail * h:.6g}): the residual {what} "
-                f"after {self.functions.max_iter} iterations. Try a smaller h, a looser tol "
-                f"(solvers.compile(eqs, tol=...)), or check the parameters and initial data.",
+                f"{self.eqs.name}: Newton failed at step {fail} (t = {fail * h:.6g}): the residual {what}. "
+                "Try a smaller h, a looser tol (solvers.compile(eqs, tol=...)), or check the parameters "
+                "and initial data.",
                 step=fail, trajectory=traj)
         return traj
 
@@ -477,12 +480,42 @@ def compile(eqs: DiscreteEquations, *, backend: str = "c", tol: float = 1e-12, m
     if backend == "auto" and find_compiler() is None:
         warn_fallback("no C compiler found")
         return Simulator(functions, "vm", None)
-    f = functions
-    lib = build_library(
-        [f.step, f.init, f.residual, f.jacobian, f.update, f.invariants], eqs.name,
-        extra_sources={f"{eqs.name}_run.c": driver_source(eqs.name, f.sizes)},
-        manifest=manifest(eqs, f), directory=directory, cflags=cflags)
+    lib = build_library(_exported(functions), eqs.name,
+                        extra_sources={f"{eqs.name}_run.c": driver_source(eqs.name, functions.sizes)},
+                        manifest=manifest(eqs, functions), directory=directory, cflags=cflags)
     return Simulator(functions, "c", lib)
+
+
+def _exported(f: StepFunctions) -> list[ca.Function]:
+    return [f.step, f.init, f.residual, f.jacobian, f.update, f.invariants]
+
+
+def export_c(eqs: DiscreteEquations, directory: str | Path, *, tol: float = 1e-12, max_iter: int = 50) -> Path:
+    """Write standalone C for ``eqs`` into ``directory`` (no compilation).
+
+    Files: ``<name>.c`` / ``<name>.h`` (CasADi-generated ``<name>_step``, ``_init``,
+    ``_residual``, ``_jacobian``, ``_update``, ``_invariants``), ``<name>_run.c`` (the stepping
+    driver ``<name>_run``) and ``manifest.json`` (argument layout, scheme, versions). Compile
+    them with any C99 compiler, e.g. ``cc -O2 main.c <name>.c <name>_run.c -lm``.
+    """
+    import hashlib
+    import json
+
+    from ._codegen import generate_c
+
+    f = build_functions(eqs, tol=tol, max_iter=max_iter)
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    source, header = generate_c(_exported(f), eqs.name)
+    driver = driver_source(eqs.name, f.sizes)
+    files = {f"{eqs.name}.c": source, f"{eqs.name}.h": header, f"{eqs.name}_run.c": driver}
+    for fn, text in files.items():
+        (folder / fn).write_text(text)
+    digest = hashlib.sha256("".join(files[k] for k in sorted(files)).encode()).hexdigest()
+    info = {"name": eqs.name, "source_sha256": digest, "casadi": ca.__version__,
+            "functions": [fn.name() for fn in _exported(f)]} | manifest(eqs, f)
+    (folder / "manifest.json").write_text(json.dumps(info, indent=2, default=str) + "\n")
+    return folder
 
 
 def manifest(eqs: DiscreteEquations, f: StepFunctions) -> dict:
