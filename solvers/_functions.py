@@ -24,7 +24,8 @@ class StepFunctions:
     ``step(x, zg, u, p, h) -> (x_next, zg_next, z, rnorm, inv)`` solves the residual by Newton
     (code-generable ``fast_newton``, stopping only when max|r| <= tol), then evaluates the update,
     the residual norm actually reached, the invariants and the next Newton guess;
-    ``init(d, p, h) -> (x0, zg0, consistency)`` maps initial data to the state.
+    ``init(d, p, h) -> (x0, zg0, consistency)`` maps initial data to the state;
+    ``post(z, x, u, p, h) -> (x_next, zg_next, inv)`` is what the C driver evaluates after Newton.
     """
 
     eqs: DiscreteEquations
@@ -33,6 +34,7 @@ class StepFunctions:
     step: ca.Function
     init: ca.Function
     update: ca.Function
+    post: ca.Function
     invariants: ca.Function
     invariant_sizes: dict[str, int]
     consistency_sizes: dict[str, int]
@@ -92,10 +94,11 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
 
     args, names = [z, x, u, p, h], ["z", "x", "u", "p", "h"]
     residual = ca.Function(f"{name}_residual", args, [r], names, ["r"])
-    jacobian = ca.Function(f"{name}_jacobian", args, [ca.jacobian(r, z)], names, ["drdz"])
+    jacobian = ca.Function(f"{name}_jacobian", args, [ca.densify(ca.jacobian(r, z))], names, ["drdz"])
     update = ca.Function(f"{name}_update", args, [x_next], names, ["x_next"])
     invariants = ca.Function(f"{name}_invariants", args, [inv], names, ["inv"])
     warm_f = ca.Function(f"{name}_warm", args, [warm], names, ["zg_next"])
+    post = ca.Function(f"{name}_post", args, [x_next, warm, inv], names, ["x_next", "zg_next", "inv"])
     init = ca.Function(f"{name}_init", [d, p, h], [x0, zg0, cons], ["d", "p", "h"], ["x0", "zg0", "cons"])
 
     rf = ca.rootfinder(f"{name}_newton", "fast_newton", residual,
@@ -109,7 +112,7 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
                        [update(Z, X, U, P, H), warm_f(Z, X, U, P, H), Z, rnorm, invariants(Z, X, U, P, H)],
                        ["x", "zg", "u", "p", "h"], ["x_next", "zg_next", "z", "rnorm", "inv"])
     return StepFunctions(
-        eqs=eqs, residual=residual, jacobian=jacobian, step=step, init=init, update=update,
+        eqs=eqs, residual=residual, jacobian=jacobian, step=step, init=init, update=update, post=post,
         invariants=invariants,
         invariant_sizes={k: m.rows * m.cols for k, m in eqs.invariants.items()},
         consistency_sizes={k: m.rows * m.cols for k, m in eqs.consistency.items()},

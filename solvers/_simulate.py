@@ -1,9 +1,10 @@
 """compile() and the Simulator: the N-step loop runs in compiled C (or CasADi's VM).
 
-The C backend compiles CasADi's code for the step (Newton included) together with a small
-driver, ``<name>_run``, that loops over the steps and stops at the first step whose residual
-is above the tolerance or not finite. Python calls it once per trajectory through ctypes, so
-no per-step work crosses into Python.
+The C backend compiles CasADi's code for the residual, its Jacobian and the update together
+with a small driver, ``<name>_run`` (solvers/_driver.py), that loops over the steps with Newton's
+method and stops at the first step whose residual is above the tolerance or not finite. Python
+calls it once per trajectory through ctypes, so no per-step work crosses into Python. The VM
+backend runs the same equations through CasADi's ``fast_newton`` inside ``mapaccum``.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import numpy as np
 from derive import DiscreteEquations
 
 from ._codegen import DEFAULT_CFLAGS, CompileError, Library, build_library, find_compiler, warn_fallback
+from ._driver import driver_source
 from ._functions import StepFunctions, build_functions
 
 __all__ = ["compile", "export_c", "Simulator", "Trajectory", "SolverError", "driver_source"]
@@ -86,61 +88,6 @@ class Trajectory:
                 f"max residual {self.max_residual:.2e}, states {list(self.states)})")
 
 
-def driver_source(name: str, sizes: dict[str, int]) -> str:
-    """C source of ``<name>_run``: the step loop around the generated ``<name>_step``."""
-    return f"""/* dmech stepping driver for {name} (generated; do not edit). */
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-#include "{name}.h"
-
-#define NX {sizes['x']}
-#define NZ {sizes['z']}
-#define NU {sizes['u']}
-#define NINV {sizes['inv']}
-
-/* Run n steps from state x0 with first Newton guess zg0. U holds n*NU inputs (step-major),
-   P the parameters. Outputs: X (n+1)*NX states, Z n*NZ unknowns, R n residual norms,
-   INV n*NINV invariants. Returns -1 if every step met tol, else the index of the first failed
-   step (its outputs are written; later ones are not). Returns -2 if memory allocation fails. */
-long long {name}_run(long long n, const double* x0, const double* zg0, const double* U,
-                     const double* P, double h, double tol,
-                     double* X, double* Z, double* R, double* INV) {{
-  casadi_int sz_arg, sz_res, sz_iw, sz_w;
-  long long k, i, fail = -1;
-  const casadi_real** arg;
-  casadi_real** res;
-  casadi_int* iw;
-  casadi_real* w;
-  casadi_real zg[NZ + 1], zgn[NZ + 1];
-  int mem;
-  {name}_step_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sz_arg + 1));
-  res = (casadi_real**) malloc(sizeof(casadi_real*) * (sz_res + 1));
-  iw = (casadi_int*) malloc(sizeof(casadi_int) * (sz_iw + 1));
-  w = (casadi_real*) malloc(sizeof(casadi_real) * (sz_w + 1));
-  if (!arg || !res || !iw || !w) {{ free(arg); free(res); free(iw); free(w); return -2; }}
-  {name}_step_incref();
-  mem = {name}_step_checkout();
-  memcpy(X, x0, sizeof(double) * NX);
-  memcpy(zg, zg0, sizeof(double) * NZ);
-  for (k = 0; k < n; ++k) {{
-    arg[0] = X + k * NX; arg[1] = zg; arg[2] = U + k * NU; arg[3] = P; arg[4] = &h;
-    res[0] = X + (k + 1) * NX; res[1] = zgn; res[2] = Z + k * NZ; res[3] = R + k; res[4] = INV + k * NINV;
-    if ({name}_step(arg, res, iw, w, mem)) {{ fail = k; break; }}
-    if (!(R[k] <= tol)) {{ fail = k; break; }}          /* also catches NaN */
-    for (i = 0; i < NX; ++i) if (!isfinite(X[(k + 1) * NX + i])) break;
-    if (i < NX) {{ fail = k; break; }}
-    memcpy(zg, zgn, sizeof(double) * NZ);
-  }}
-  {name}_step_release(mem);
-  {name}_step_decref();
-  free(arg); free(res); free(iw); free(w);
-  return fail;
-}}
-"""
-
-
 _D = ctypes.POINTER(ctypes.c_double)
 
 
@@ -162,7 +109,8 @@ class Simulator:
         if library is not None:
             f = getattr(library.cdll, f"{self.eqs.name}_run")
             f.restype = ctypes.c_longlong
-            f.argtypes = [ctypes.c_longlong, _D, _D, _D, _D, ctypes.c_double, ctypes.c_double, _D, _D, _D, _D]
+            f.argtypes = [ctypes.c_longlong, _D, _D, _D, _D, ctypes.c_double, ctypes.c_double, ctypes.c_longlong,
+                          _D, _D, _D, _D, ctypes.POINTER(ctypes.c_longlong)]
             self._run_c = f
             self.step = library.external(f"{self.eqs.name}_step")
             self.init = library.external(f"{self.eqs.name}_init")
@@ -351,12 +299,15 @@ class Simulator:
         Z = np.empty((steps, s["z"]))
         R = np.empty(steps)
         INV = np.empty((steps, s["inv"]))
+        NIT = np.empty(steps, dtype=np.int64)
         ptr = lambda a: np.ascontiguousarray(a, dtype=float).ctypes.data_as(_D)  # noqa: E731
         x0c, zgc, Uc, pc = (np.ascontiguousarray(a, dtype=float) for a in (x0, zg0, U, p))
         fail = self._run_c(steps, ptr(x0c), ptr(zgc), ptr(Uc) if Uc.size else ptr(np.zeros(1)),
-                           ptr(pc) if pc.size else ptr(np.zeros(1)), h, self.tol,
+                           ptr(pc) if pc.size else ptr(np.zeros(1)), h, self.tol, self.functions.max_iter,
                            X.ctypes.data_as(_D), Z.ctypes.data_as(_D), R.ctypes.data_as(_D),
-                           INV.ctypes.data_as(_D) if INV.size else ptr(np.zeros(1)))
+                           INV.ctypes.data_as(_D) if INV.size else ptr(np.zeros(1)),
+                           NIT.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)))
+        self._last_iterations = NIT
         if fail == -2:
             raise MemoryError("the compiled driver could not allocate its work arrays")
         return X, Z, R, INV, int(fail)
@@ -487,7 +438,7 @@ def compile(eqs: DiscreteEquations, *, backend: str = "c", tol: float = 1e-12, m
 
 
 def _exported(f: StepFunctions) -> list[ca.Function]:
-    return [f.step, f.init, f.residual, f.jacobian, f.update, f.invariants]
+    return [f.residual, f.jacobian, f.post, f.init, f.step, f.update, f.invariants]
 
 
 def export_c(eqs: DiscreteEquations, directory: str | Path, *, tol: float = 1e-12, max_iter: int = 50) -> Path:
@@ -531,7 +482,7 @@ def manifest(eqs: DiscreteEquations, f: StepFunctions) -> dict:
             "d (initial data)": {k: [str(s) for s in v] for k, v in eqs.initial_data},
             "inv (invariants)": f.invariant_sizes,
         },
-        "driver": f"long long {eqs.name}_run(n, x0, zg0, U, P, h, tol, X, Z, R, INV): -1 on success, "
-                  "else the first failed step",
+        "driver": f"long long {eqs.name}_run(n, x0, zg0, U, P, h, tol, max_iter, X, Z, R, INV, NIT): "
+                  "-1 on success, else the first failed step",
     }
 

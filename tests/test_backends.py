@@ -58,8 +58,10 @@ def test_trajectories_agree_numpy_newton_vm_c():
     p = np.array([ex.params[s] for s in eqs.params])
     h, steps = 0.01, 300
     q0, v0 = np.array([1.0, -0.4]), np.array([0.2, 0.0])
-    c = solvers.compile(eqs)
-    vm = solvers.compile(eqs, backend="vm")
+    # Newton converged to 5e-14 (near the round-off floor of this residual) so that both backends' iterates agree to ~1e-13 after 300 steps
+    # (at the default 1e-12 each is within tolerance but they differ by ~1e-12)
+    c = solvers.compile(eqs, tol=5e-14)
+    vm = solvers.compile(eqs, backend="vm", tol=5e-14)
     tc = c.run(q0=q0, v0=v0, h=h, steps=steps, params=ex.params)
     tv = vm.run(q0=q0, v0=v0, h=h, steps=steps, params=ex.params)
     # plain numpy Newton on the lambdified sympy equations, iterated to machine precision
@@ -75,9 +77,15 @@ def test_trajectories_agree_numpy_newton_vm_c():
         x = np.array(upd(*z, *x, *p, h), float).ravel().tolist()
         X.append(x)
     X = np.array(X)
-    assert np.abs(tv["q"] - tc["q"]).max() <= 1e-13
+    # whole trajectories: round-off differences grow along this chaotic motion, ~3e-13 at 300 steps
+    assert np.abs(tv["q"] - tc["q"]).max() <= 1e-12
     assert np.abs(X[:, :2] - tc["q"]).max() <= 1e-12
-    assert np.abs(X[:, 2:] - tc["p"]).max() <= 1e-11
+    assert np.abs(X[:, 2:] - tc["p"]).max() <= 1e-12 * np.abs(tc["p"]).max()
+    # single steps from the same state agree to round-off
+    xc = np.hstack([tc["q"], tc["p"]])
+    for k in range(0, steps, 37):
+        x_next, _ = vm.step_map(xc[k], None, ex.params, h)
+        assert np.abs(x_next - xc[k + 1]).max() <= 1e-13
 
 
 def test_committed_c_examples_are_current(tmp_path):
@@ -97,8 +105,8 @@ MAIN_C = r"""
 #include <stdlib.h>
 #include "double_pendulum.h"
 long long double_pendulum_run(long long n, const double* x0, const double* zg0, const double* U,
-                              const double* P, double h, double tol,
-                              double* X, double* Z, double* R, double* INV);
+                              const double* P, double h, double tol, long long max_iter,
+                              double* X, double* Z, double* R, double* INV, long long* NIT);
 int main(void) {
   const long long n = 1000;
   double d[4] = {1.0, 0.5, 0.0, 0.0};            /* q0, v0 */
@@ -118,7 +126,8 @@ int main(void) {
   double* Z = malloc(sizeof(double) * n * 2);
   double* R = malloc(sizeof(double) * n);
   double* INV = malloc(sizeof(double) * n * 1);
-  long long fail = double_pendulum_run(n, x0, zg0, NULL, P, h, 1e-12, X, Z, R, INV);
+  long long* NIT = malloc(sizeof(long long) * n);
+  long long fail = double_pendulum_run(n, x0, zg0, NULL, P, h, 1e-12, 50, X, Z, R, INV, NIT);
   if (fail != -1) { fprintf(stderr, "failed at step %lld\n", fail); return 1; }
   for (long long k = 0; k <= n; ++k) printf("%.17g %.17g %.17g %.17g\n", X[4*k], X[4*k+1], X[4*k+2], X[4*k+3]);
   return 0;

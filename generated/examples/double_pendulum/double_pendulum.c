@@ -42,6 +42,7 @@ extern "C" {
 #define casadi_f6 CASADI_PREFIX(f6)
 #define casadi_f7 CASADI_PREFIX(f7)
 #define casadi_f8 CASADI_PREFIX(f8)
+#define casadi_f9 CASADI_PREFIX(f9)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_house CASADI_PREFIX(house)
@@ -350,21 +351,813 @@ CASADI_SYMBOL_EXPORT void double_pendulum_casadi_version(int* major, int* minor,
 CASADI_SYMBOL_EXPORT int double_pendulum_casadi_int_size(void) { return (int) sizeof(casadi_int); }
 CASADI_SYMBOL_EXPORT int double_pendulum_casadi_real_size(void) { return (int) sizeof(casadi_real); }
 
-static const casadi_int casadi_s0[9] = 
+static const casadi_int casadi_s0[3] = {2, 1, 1};
+static const casadi_int casadi_s1[3] = {4, 1, 1};
+static const casadi_int casadi_s2[3] = {0, 1, 1};
+static const casadi_int casadi_s3[3] = {5, 1, 1};
+static const casadi_int casadi_s4[3] = {1, 1, 1};
+static const casadi_int casadi_s5[3] = {2, 2, 1};
+static const casadi_int casadi_s6[9] = 
   {2, 2, 0, 2, 4, 0, 1, 0,
   1};
-static const casadi_int casadi_s1[8] = {2, 2, 0, 2, 3, 0, 1, 1};
-static const casadi_int casadi_s2[8] = {2, 2, 0, 1, 3, 0, 0, 1};
-static const casadi_int casadi_s3[2] = {0, 1};
-static const casadi_int casadi_s4[3] = {4, 1, 1};
-static const casadi_int casadi_s5[3] = {2, 1, 1};
-static const casadi_int casadi_s6[3] = {0, 1, 1};
-static const casadi_int casadi_s7[3] = {5, 1, 1};
-static const casadi_int casadi_s8[3] = {1, 1, 1};
-static const casadi_int casadi_s9[3] = {2, 2, 1};
+static const casadi_int casadi_s7[8] = {2, 2, 0, 2, 3, 0, 1, 1};
+static const casadi_int casadi_s8[8] = {2, 2, 0, 1, 3, 0, 0, 1};
+static const casadi_int casadi_s9[2] = {0, 1};
+
+/* double_pendulum_residual:(z[2],x[4],u[0],p[5],h)->(r[2]) */
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
+  a00=arg[1]? arg[1][2] : 0;
+  a01=arg[3]? arg[3][2] : 0;
+  a02=5.0000000000000000e-01;
+  a03=arg[1]? arg[1][0] : 0;
+  a04=(a02*a03);
+  a05=arg[0]? arg[0][0] : 0;
+  a06=(a02*a05);
+  a04=(a04+a06);
+  a06=sin(a04);
+  a05=(a05-a03);
+  a03=arg[4]? arg[4][0] : 0;
+  a05=(a05/a03);
+  a07=(a05*a01);
+  a08=(a07*a06);
+  a09=arg[0]? arg[0][1] : 0;
+  a10=arg[1]? arg[1][1] : 0;
+  a11=(a09-a10);
+  a11=(a11/a03);
+  a12=arg[3]? arg[3][3] : 0;
+  a13=(a11*a12);
+  a10=(a02*a10);
+  a09=(a02*a09);
+  a10=(a10+a09);
+  a09=sin(a10);
+  a14=(a13*a09);
+  a08=(a08+a14);
+  a08=(2.*a08);
+  a14=arg[3]? arg[3][1] : 0;
+  a15=(a02*a14);
+  a08=(a08*a15);
+  a06=(a06*a08);
+  a06=(a01*a06);
+  a16=cos(a04);
+  a17=(a05*a01);
+  a18=(a17*a16);
+  a11=(a11*a12);
+  a19=cos(a10);
+  a20=(a11*a19);
+  a18=(a18+a20);
+  a18=(2.*a18);
+  a18=(a18*a15);
+  a16=(a16*a18);
+  a16=(a01*a16);
+  a06=(a06+a16);
+  a05=(2.*a05);
+  a16=casadi_sq(a01);
+  a15=arg[3]? arg[3][0] : 0;
+  a20=(a02*a15);
+  a16=(a16*a20);
+  a05=(a05*a16);
+  a06=(a06+a05);
+  a00=(a00-a06);
+  a06=(a02*a03);
+  a05=cos(a04);
+  a07=(a07*a08);
+  a05=(a05*a07);
+  a04=sin(a04);
+  a07=arg[3]? arg[3][4] : 0;
+  a16=(a07*a01);
+  a16=(a16*a15);
+  a07=(a07*a14);
+  a01=(a01*a07);
+  a16=(a16+a01);
+  a17=(a17*a18);
+  a16=(a16+a17);
+  a04=(a04*a16);
+  a05=(a05-a04);
+  a06=(a06*a05);
+  a00=(a00+a06);
+  if (res[0]!=0) res[0][0]=a00;
+  a00=arg[1]? arg[1][3] : 0;
+  a09=(a09*a08);
+  a09=(a12*a09);
+  a19=(a19*a18);
+  a19=(a12*a19);
+  a09=(a09+a19);
+  a00=(a00-a09);
+  a02=(a02*a03);
+  a03=cos(a10);
+  a13=(a13*a08);
+  a03=(a03*a13);
+  a10=sin(a10);
+  a12=(a12*a07);
+  a11=(a11*a18);
+  a12=(a12+a11);
+  a10=(a10*a12);
+  a03=(a03-a10);
+  a02=(a02*a03);
+  a00=(a00+a02);
+  if (res[0]!=0) res[0][1]=a00;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f0(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_residual_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_residual_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_residual_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_residual_n_in(void) { return 5;}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_residual_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real double_pendulum_residual_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_residual_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "z";
+    case 1: return "x";
+    case 2: return "u";
+    case 3: return "p";
+    case 4: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_residual_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "r";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_residual_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_residual_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* double_pendulum_jacobian:(z[2],x[4],u[0],p[5],h)->(drdz[2x2]) */
+static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28;
+  a00=5.0000000000000000e-01;
+  a01=arg[4]? arg[4][0] : 0;
+  a02=(a00*a01);
+  a03=arg[1]? arg[1][0] : 0;
+  a04=(a00*a03);
+  a05=arg[0]? arg[0][0] : 0;
+  a06=(a00*a05);
+  a04=(a04+a06);
+  a06=cos(a04);
+  a05=(a05-a03);
+  a05=(a05/a01);
+  a03=arg[3]? arg[3][2] : 0;
+  a07=(a05*a03);
+  a08=sin(a04);
+  a09=(a07*a08);
+  a10=arg[0]? arg[0][1] : 0;
+  a11=arg[1]? arg[1][1] : 0;
+  a12=(a10-a11);
+  a12=(a12/a01);
+  a13=arg[3]? arg[3][3] : 0;
+  a14=(a12*a13);
+  a11=(a00*a11);
+  a10=(a00*a10);
+  a11=(a11+a10);
+  a10=sin(a11);
+  a15=(a14*a10);
+  a09=(a09+a15);
+  a09=(2.*a09);
+  a15=arg[3]? arg[3][1] : 0;
+  a16=(a00*a15);
+  a09=(a09*a16);
+  a17=(a03/a01);
+  a18=(a09*a17);
+  a17=(a08*a17);
+  a19=cos(a04);
+  a19=(a00*a19);
+  a20=(a07*a19);
+  a17=(a17+a20);
+  a17=(2.*a17);
+  a17=(a16*a17);
+  a20=(a07*a17);
+  a18=(a18+a20);
+  a18=(a06*a18);
+  a20=(a07*a09);
+  a21=sin(a04);
+  a21=(a00*a21);
+  a20=(a20*a21);
+  a18=(a18-a20);
+  a20=arg[3]? arg[3][4] : 0;
+  a21=(a20*a03);
+  a22=arg[3]? arg[3][0] : 0;
+  a21=(a21*a22);
+  a20=(a20*a15);
+  a15=(a03*a20);
+  a21=(a21+a15);
+  a05=(a05*a03);
+  a15=cos(a04);
+  a23=(a05*a15);
+  a12=(a12*a13);
+  a24=cos(a11);
+  a25=(a12*a24);
+  a23=(a23+a25);
+  a23=(2.*a23);
+  a23=(a23*a16);
+  a25=(a05*a23);
+  a21=(a21+a25);
+  a25=cos(a04);
+  a25=(a00*a25);
+  a21=(a21*a25);
+  a25=sin(a04);
+  a26=(a03/a01);
+  a27=(a23*a26);
+  a26=(a15*a26);
+  a04=sin(a04);
+  a04=(a00*a04);
+  a28=(a05*a04);
+  a26=(a26-a28);
+  a26=(2.*a26);
+  a26=(a16*a26);
+  a28=(a05*a26);
+  a27=(a27+a28);
+  a27=(a25*a27);
+  a21=(a21+a27);
+  a18=(a18-a21);
+  a18=(a02*a18);
+  a19=(a09*a19);
+  a21=(a08*a17);
+  a19=(a19+a21);
+  a19=(a03*a19);
+  a21=(a15*a26);
+  a04=(a23*a04);
+  a21=(a21-a04);
+  a21=(a03*a21);
+  a19=(a19+a21);
+  a21=casadi_sq(a03);
+  a22=(a00*a22);
+  a21=(a21*a22);
+  a22=2.;
+  a22=(a22/a01);
+  a21=(a21*a22);
+  a19=(a19+a21);
+  a18=(a18-a19);
+  if (res[0]!=0) res[0][0]=a18;
+  a18=(a00*a01);
+  a19=cos(a11);
+  a21=(a14*a17);
+  a21=(a19*a21);
+  a22=sin(a11);
+  a04=(a12*a26);
+  a04=(a22*a04);
+  a21=(a21-a04);
+  a21=(a18*a21);
+  a17=(a10*a17);
+  a17=(a13*a17);
+  a26=(a24*a26);
+  a26=(a13*a26);
+  a17=(a17+a26);
+  a21=(a21-a17);
+  if (res[0]!=0) res[0][1]=a21;
+  a21=(a13/a01);
+  a17=(a10*a21);
+  a26=cos(a11);
+  a26=(a00*a26);
+  a04=(a14*a26);
+  a17=(a17+a04);
+  a17=(2.*a17);
+  a17=(a16*a17);
+  a07=(a07*a17);
+  a06=(a06*a07);
+  a01=(a13/a01);
+  a07=(a24*a01);
+  a04=sin(a11);
+  a04=(a00*a04);
+  a27=(a12*a04);
+  a07=(a07-a27);
+  a07=(2.*a07);
+  a16=(a16*a07);
+  a05=(a05*a16);
+  a25=(a25*a05);
+  a06=(a06-a25);
+  a02=(a02*a06);
+  a08=(a08*a17);
+  a08=(a03*a08);
+  a15=(a15*a16);
+  a03=(a03*a15);
+  a08=(a08+a03);
+  a02=(a02-a08);
+  if (res[0]!=0) res[0][2]=a02;
+  a21=(a09*a21);
+  a02=(a14*a17);
+  a21=(a21+a02);
+  a19=(a19*a21);
+  a14=(a14*a09);
+  a21=sin(a11);
+  a21=(a00*a21);
+  a14=(a14*a21);
+  a19=(a19-a14);
+  a20=(a13*a20);
+  a14=(a12*a23);
+  a20=(a20+a14);
+  a11=cos(a11);
+  a00=(a00*a11);
+  a20=(a20*a00);
+  a01=(a23*a01);
+  a12=(a12*a16);
+  a01=(a01+a12);
+  a22=(a22*a01);
+  a20=(a20+a22);
+  a19=(a19-a20);
+  a18=(a18*a19);
+  a09=(a09*a26);
+  a10=(a10*a17);
+  a09=(a09+a10);
+  a09=(a13*a09);
+  a24=(a24*a16);
+  a23=(a23*a04);
+  a24=(a24-a23);
+  a13=(a13*a24);
+  a09=(a09+a13);
+  a18=(a18-a09);
+  if (res[0]!=0) res[0][3]=a18;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_jacobian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f1(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_jacobian_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_jacobian_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_jacobian_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_jacobian_n_in(void) { return 5;}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_jacobian_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real double_pendulum_jacobian_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_jacobian_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "z";
+    case 1: return "x";
+    case 2: return "u";
+    case 3: return "p";
+    case 4: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_jacobian_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "drdz";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_jacobian_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_jacobian_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s5;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* double_pendulum_post:(z[2],x[4],u[0],p[5],h)->(x_next[4],zg_next[2],inv) */
+static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30;
+  a00=arg[0]? arg[0][0] : 0;
+  if (res[0]!=0) res[0][0]=a00;
+  a01=arg[0]? arg[0][1] : 0;
+  if (res[0]!=0) res[0][1]=a01;
+  a02=5.0000000000000000e-01;
+  a03=arg[4]? arg[4][0] : 0;
+  a04=(a02*a03);
+  a05=arg[1]? arg[1][0] : 0;
+  a06=(a02*a05);
+  a07=(a02*a00);
+  a06=(a06+a07);
+  a07=cos(a06);
+  a08=(a00-a05);
+  a09=(a08/a03);
+  a10=arg[3]? arg[3][2] : 0;
+  a11=(a09*a10);
+  a12=sin(a06);
+  a13=(a11*a12);
+  a14=arg[1]? arg[1][1] : 0;
+  a15=(a01-a14);
+  a16=(a15/a03);
+  a17=arg[3]? arg[3][3] : 0;
+  a18=(a16*a17);
+  a19=(a02*a14);
+  a20=(a02*a01);
+  a19=(a19+a20);
+  a20=sin(a19);
+  a21=(a18*a20);
+  a13=(a13+a21);
+  a21=(2.*a13);
+  a22=arg[3]? arg[3][1] : 0;
+  a23=(a02*a22);
+  a21=(a21*a23);
+  a11=(a11*a21);
+  a07=(a07*a11);
+  a11=sin(a06);
+  a24=arg[3]? arg[3][4] : 0;
+  a25=(a24*a10);
+  a26=arg[3]? arg[3][0] : 0;
+  a25=(a25*a26);
+  a24=(a24*a22);
+  a22=(a10*a24);
+  a22=(a25+a22);
+  a27=(a09*a10);
+  a06=cos(a06);
+  a28=(a27*a06);
+  a16=(a16*a17);
+  a29=cos(a19);
+  a30=(a16*a29);
+  a28=(a28+a30);
+  a30=(2.*a28);
+  a30=(a30*a23);
+  a27=(a27*a30);
+  a22=(a22+a27);
+  a11=(a11*a22);
+  a07=(a07-a11);
+  a04=(a04*a07);
+  a12=(a12*a21);
+  a12=(a10*a12);
+  a07=(a06*a30);
+  a07=(a10*a07);
+  a12=(a12+a07);
+  a07=(2.*a09);
+  a11=casadi_sq(a10);
+  a26=(a02*a26);
+  a22=(a11*a26);
+  a07=(a07*a22);
+  a12=(a12+a07);
+  a04=(a04+a12);
+  if (res[0]!=0) res[0][2]=a04;
+  a02=(a02*a03);
+  a04=cos(a19);
+  a18=(a18*a21);
+  a04=(a04*a18);
+  a19=sin(a19);
+  a18=(a17*a24);
+  a16=(a16*a30);
+  a18=(a18+a16);
+  a19=(a19*a18);
+  a04=(a04-a19);
+  a02=(a02*a04);
+  a20=(a20*a21);
+  a20=(a17*a20);
+  a30=(a29*a30);
+  a30=(a17*a30);
+  a20=(a20+a30);
+  a02=(a02+a20);
+  if (res[0]!=0) res[0][3]=a02;
+  a00=(2.*a00);
+  a00=(a00-a05);
+  if (res[1]!=0) res[1][0]=a00;
+  a01=(2.*a01);
+  a01=(a01-a14);
+  if (res[1]!=0) res[1][1]=a01;
+  a08=(a08/a03);
+  a08=(a08*a12);
+  a09=casadi_sq(a09);
+  a09=(a09*a11);
+  a26=(a26*a09);
+  a28=casadi_sq(a28);
+  a13=casadi_sq(a13);
+  a28=(a28+a13);
+  a23=(a23*a28);
+  a26=(a26+a23);
+  a10=(a10*a06);
+  a17=(a17*a29);
+  a10=(a10+a17);
+  a24=(a24*a10);
+  a26=(a26+a24);
+  a25=(a25*a06);
+  a26=(a26+a25);
+  a08=(a08-a26);
+  a15=(a15/a03);
+  a15=(a15*a20);
+  a08=(a08+a15);
+  if (res[2]!=0) res[2][0]=a08;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_post(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f2(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_post_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_post_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_post_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_post_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_post_n_in(void) { return 5;}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_post_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real double_pendulum_post_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_post_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "z";
+    case 1: return "x";
+    case 2: return "u";
+    case 3: return "p";
+    case 4: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_post_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "x_next";
+    case 1: return "zg_next";
+    case 2: return "inv";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_post_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_post_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s0;
+    case 2: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_post_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_post_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* double_pendulum_init:(d[4],p[5],h)->(x0[4],zg0[2],cons[0]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14;
+  a00=arg[0]? arg[0][0] : 0;
+  if (res[0]!=0) res[0][0]=a00;
+  a01=arg[0]? arg[0][1] : 0;
+  if (res[0]!=0) res[0][1]=a01;
+  a02=arg[1]? arg[1][2] : 0;
+  a03=sin(a00);
+  a04=arg[0]? arg[0][2] : 0;
+  a05=(a04*a02);
+  a05=(a05*a03);
+  a06=arg[0]? arg[0][3] : 0;
+  a07=arg[1]? arg[1][3] : 0;
+  a08=(a06*a07);
+  a09=sin(a01);
+  a08=(a08*a09);
+  a05=(a05+a08);
+  a05=(2.*a05);
+  a08=5.0000000000000000e-01;
+  a10=arg[1]? arg[1][1] : 0;
+  a10=(a08*a10);
+  a05=(a05*a10);
+  a03=(a03*a05);
+  a03=(a02*a03);
+  a11=cos(a00);
+  a12=(a04*a02);
+  a12=(a12*a11);
+  a13=(a06*a07);
+  a14=cos(a01);
+  a13=(a13*a14);
+  a12=(a12+a13);
+  a12=(2.*a12);
+  a12=(a12*a10);
+  a11=(a11*a12);
+  a11=(a02*a11);
+  a03=(a03+a11);
+  a11=(2.*a04);
+  a02=casadi_sq(a02);
+  a10=arg[1]? arg[1][0] : 0;
+  a08=(a08*a10);
+  a02=(a02*a08);
+  a11=(a11*a02);
+  a03=(a03+a11);
+  if (res[0]!=0) res[0][2]=a03;
+  a09=(a09*a05);
+  a09=(a07*a09);
+  a14=(a14*a12);
+  a07=(a07*a14);
+  a09=(a09+a07);
+  if (res[0]!=0) res[0][3]=a09;
+  a09=arg[2]? arg[2][0] : 0;
+  a04=(a04*a09);
+  a00=(a00+a04);
+  if (res[1]!=0) res[1][0]=a00;
+  a06=(a06*a09);
+  a01=(a01+a06);
+  if (res[1]!=0) res[1][1]=a01;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_init_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_init_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_init_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_init_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_init_n_in(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_init_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real double_pendulum_init_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_init_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "d";
+    case 1: return "p";
+    case 2: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_init_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "x0";
+    case 1: return "zg0";
+    case 2: return "cons";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_init_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s3;
+    case 2: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_init_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s0;
+    case 2: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_init_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_init_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
 
 /* double_pendulum_residual_jac:(z[2],x[4],u[0],p[5],h)->(jac_r_z[2x2],r[2]) */
-static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32;
@@ -582,7 +1375,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* double_pendulum_newton:(z0[2],x[4],u[0],p[5],h)->(z[2]) */
-static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_int iter;
   struct casadi_newton_mem m;
   m.n = 2;
@@ -591,11 +1384,11 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   m.x = w;
   m.g = w+2;
   m.jac_g_x = w+4;
-  m.sp_a = casadi_s0;
-  m.sp_v = casadi_s1;
-  m.sp_r = casadi_s2;
-  m.prinv = casadi_s3;
-  m.pc = casadi_s3;
+  m.sp_a = casadi_s6;
+  m.sp_v = casadi_s7;
+  m.sp_r = casadi_s8;
+  m.prinv = casadi_s9;
+  m.pc = casadi_s9;
   m.lin_w = w+8;
   m.lin_v = w+12;
   m.lin_r = w+15;
@@ -611,7 +1404,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     arg[9] = arg[4];
     res[1] = m.jac_g_x;
     res[2] = m.g;
-    if (casadi_f2(arg+5, res+1, iw, w+20, 0)) return 1;
+    if (casadi_f6(arg+5, res+1, iw, w+20, 0)) return 1;
     if (casadi_newton(&m)) break;
   }
   /* Get the solution */
@@ -620,7 +1413,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* double_pendulum_update:(z[2],x[4],u[0],p[5],h)->(x_next[4]) */
-static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   a00=arg[0]? arg[0][0] : 0;
@@ -715,7 +1508,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* double_pendulum_warm:(z[2],x[4],u[0],p[5],h)->(zg_next[2]) */
-static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[0]? arg[0][0] : 0;
   a0=(2.*a0);
@@ -730,105 +1523,8 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* double_pendulum_residual:(z[2],x[4],u[0],p[5],h)->(r[2]) */
-static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
-  a00=arg[1]? arg[1][2] : 0;
-  a01=arg[3]? arg[3][2] : 0;
-  a02=5.0000000000000000e-01;
-  a03=arg[1]? arg[1][0] : 0;
-  a04=(a02*a03);
-  a05=arg[0]? arg[0][0] : 0;
-  a06=(a02*a05);
-  a04=(a04+a06);
-  a06=sin(a04);
-  a05=(a05-a03);
-  a03=arg[4]? arg[4][0] : 0;
-  a05=(a05/a03);
-  a07=(a05*a01);
-  a08=(a07*a06);
-  a09=arg[0]? arg[0][1] : 0;
-  a10=arg[1]? arg[1][1] : 0;
-  a11=(a09-a10);
-  a11=(a11/a03);
-  a12=arg[3]? arg[3][3] : 0;
-  a13=(a11*a12);
-  a10=(a02*a10);
-  a09=(a02*a09);
-  a10=(a10+a09);
-  a09=sin(a10);
-  a14=(a13*a09);
-  a08=(a08+a14);
-  a08=(2.*a08);
-  a14=arg[3]? arg[3][1] : 0;
-  a15=(a02*a14);
-  a08=(a08*a15);
-  a06=(a06*a08);
-  a06=(a01*a06);
-  a16=cos(a04);
-  a17=(a05*a01);
-  a18=(a17*a16);
-  a11=(a11*a12);
-  a19=cos(a10);
-  a20=(a11*a19);
-  a18=(a18+a20);
-  a18=(2.*a18);
-  a18=(a18*a15);
-  a16=(a16*a18);
-  a16=(a01*a16);
-  a06=(a06+a16);
-  a05=(2.*a05);
-  a16=casadi_sq(a01);
-  a15=arg[3]? arg[3][0] : 0;
-  a20=(a02*a15);
-  a16=(a16*a20);
-  a05=(a05*a16);
-  a06=(a06+a05);
-  a00=(a00-a06);
-  a06=(a02*a03);
-  a05=cos(a04);
-  a07=(a07*a08);
-  a05=(a05*a07);
-  a04=sin(a04);
-  a07=arg[3]? arg[3][4] : 0;
-  a16=(a07*a01);
-  a16=(a16*a15);
-  a07=(a07*a14);
-  a01=(a01*a07);
-  a16=(a16+a01);
-  a17=(a17*a18);
-  a16=(a16+a17);
-  a04=(a04*a16);
-  a05=(a05-a04);
-  a06=(a06*a05);
-  a00=(a00+a06);
-  if (res[0]!=0) res[0][0]=a00;
-  a00=arg[1]? arg[1][3] : 0;
-  a09=(a09*a08);
-  a09=(a12*a09);
-  a19=(a19*a18);
-  a19=(a12*a19);
-  a09=(a09+a19);
-  a00=(a00-a09);
-  a02=(a02*a03);
-  a03=cos(a10);
-  a13=(a13*a08);
-  a03=(a03*a13);
-  a10=sin(a10);
-  a12=(a12*a07);
-  a11=(a11*a18);
-  a12=(a12+a11);
-  a10=(a10*a12);
-  a03=(a03-a10);
-  a02=(a02*a03);
-  a00=(a00+a02);
-  if (res[0]!=0) res[0][1]=a00;
-  return 0;
-}
-
 /* double_pendulum_invariants:(z[2],x[4],u[0],p[5],h)->(inv) */
-static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
   a00=arg[0]? arg[0][0] : 0;
@@ -916,7 +1612,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 /* double_pendulum_step:(x[4],zg[2],u[0],p[5],h)->(x_next[4],zg_next[2],z[2],rnorm,inv) */
-static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real **res1=res+5, *w0=w+57, *w1=w+59, *w3=w+63, w4, *w5=w+68, *w6=w+70, w7;
   const casadi_real **arg1=arg+5;
   /* #0: @0 = input[1][0] */
@@ -935,7 +1631,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[3]=w3;
   arg1[4]=(&w4);
   res1[0]=w5;
-  if (casadi_f1(arg1, res1, iw, w, 0)) return 1;
+  if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
   /* #6: @6 = double_pendulum_update(@5, @1, @2, @3, @4) */
   arg1[0]=w5;
   arg1[1]=w1;
@@ -943,7 +1639,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[3]=w3;
   arg1[4]=(&w4);
   res1[0]=w6;
-  if (casadi_f3(arg1, res1, iw, w, 0)) return 1;
+  if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
   /* #7: output[0][0] = @6 */
   casadi_copy(w6, 4, res[0]);
   /* #8: @0 = double_pendulum_warm(@5, @1, @2, @3, @4) */
@@ -953,7 +1649,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[3]=w3;
   arg1[4]=(&w4);
   res1[0]=w0;
-  if (casadi_f4(arg1, res1, iw, w, 0)) return 1;
+  if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
   /* #9: output[1][0] = @0 */
   casadi_copy(w0, 2, res[1]);
   /* #10: output[2][0] = @5 */
@@ -965,7 +1661,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[3]=w3;
   arg1[4]=(&w4);
   res1[0]=w0;
-  if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
+  if (casadi_f0(arg1, res1, iw, w, 0)) return 1;
   /* #12: @7 = ||@0||_inf */
   w7 = casadi_norm_inf(2, w0);
   /* #13: output[3][0] = @7 */
@@ -977,14 +1673,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[3]=w3;
   arg1[4]=(&w4);
   res1[0]=(&w7);
-  if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
+  if (casadi_f9(arg1, res1, iw, w, 0)) return 1;
   /* #15: output[4][0] = @7 */
   if (res[4]) res[4][0] = w7;
   return 0;
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f0(arg, res, iw, w, mem);
+  return casadi_f4(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_step_checkout(void) {
@@ -1034,22 +1730,22 @@ CASADI_SYMBOL_EXPORT const char* double_pendulum_step_name_out(casadi_int i) {
 
 CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_step_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s4;
-    case 1: return casadi_s5;
-    case 2: return casadi_s6;
-    case 3: return casadi_s7;
-    case 4: return casadi_s8;
+    case 0: return casadi_s1;
+    case 1: return casadi_s0;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_step_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s4;
-    case 1: return casadi_s5;
-    case 2: return casadi_s5;
-    case 3: return casadi_s8;
-    case 4: return casadi_s8;
+    case 0: return casadi_s1;
+    case 1: return casadi_s0;
+    case 2: return casadi_s0;
+    case 3: return casadi_s4;
+    case 4: return casadi_s4;
     default: return 0;
   }
 }
@@ -1070,496 +1766,8 @@ CASADI_SYMBOL_EXPORT int double_pendulum_step_work_bytes(casadi_int *sz_arg, cas
   return 0;
 }
 
-/* double_pendulum_init:(d[4],p[5],h)->(x0[4],zg0[2],cons[0]) */
-static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14;
-  a00=arg[0]? arg[0][0] : 0;
-  if (res[0]!=0) res[0][0]=a00;
-  a01=arg[0]? arg[0][1] : 0;
-  if (res[0]!=0) res[0][1]=a01;
-  a02=arg[1]? arg[1][2] : 0;
-  a03=sin(a00);
-  a04=arg[0]? arg[0][2] : 0;
-  a05=(a04*a02);
-  a05=(a05*a03);
-  a06=arg[0]? arg[0][3] : 0;
-  a07=arg[1]? arg[1][3] : 0;
-  a08=(a06*a07);
-  a09=sin(a01);
-  a08=(a08*a09);
-  a05=(a05+a08);
-  a05=(2.*a05);
-  a08=5.0000000000000000e-01;
-  a10=arg[1]? arg[1][1] : 0;
-  a10=(a08*a10);
-  a05=(a05*a10);
-  a03=(a03*a05);
-  a03=(a02*a03);
-  a11=cos(a00);
-  a12=(a04*a02);
-  a12=(a12*a11);
-  a13=(a06*a07);
-  a14=cos(a01);
-  a13=(a13*a14);
-  a12=(a12+a13);
-  a12=(2.*a12);
-  a12=(a12*a10);
-  a11=(a11*a12);
-  a11=(a02*a11);
-  a03=(a03+a11);
-  a11=(2.*a04);
-  a02=casadi_sq(a02);
-  a10=arg[1]? arg[1][0] : 0;
-  a08=(a08*a10);
-  a02=(a02*a08);
-  a11=(a11*a02);
-  a03=(a03+a11);
-  if (res[0]!=0) res[0][2]=a03;
-  a09=(a09*a05);
-  a09=(a07*a09);
-  a14=(a14*a12);
-  a07=(a07*a14);
-  a09=(a09+a07);
-  if (res[0]!=0) res[0][3]=a09;
-  a09=arg[2]? arg[2][0] : 0;
-  a04=(a04*a09);
-  a00=(a00+a04);
-  if (res[1]!=0) res[1][0]=a00;
-  a06=(a06*a09);
-  a01=(a01+a06);
-  if (res[1]!=0) res[1][1]=a01;
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f7(arg, res, iw, w, mem);
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_init_checkout(void) {
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_init_release(int mem) {
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_init_incref(void) {
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_init_decref(void) {
-}
-
-CASADI_SYMBOL_EXPORT casadi_int double_pendulum_init_n_in(void) { return 3;}
-
-CASADI_SYMBOL_EXPORT casadi_int double_pendulum_init_n_out(void) { return 3;}
-
-CASADI_SYMBOL_EXPORT casadi_real double_pendulum_init_default_in(casadi_int i) {
-  switch (i) {
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const char* double_pendulum_init_name_in(casadi_int i) {
-  switch (i) {
-    case 0: return "d";
-    case 1: return "p";
-    case 2: return "h";
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const char* double_pendulum_init_name_out(casadi_int i) {
-  switch (i) {
-    case 0: return "x0";
-    case 1: return "zg0";
-    case 2: return "cons";
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_init_sparsity_in(casadi_int i) {
-  switch (i) {
-    case 0: return casadi_s4;
-    case 1: return casadi_s7;
-    case 2: return casadi_s8;
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_init_sparsity_out(casadi_int i) {
-  switch (i) {
-    case 0: return casadi_s4;
-    case 1: return casadi_s5;
-    case 2: return casadi_s6;
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_init_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 3;
-  if (sz_res) *sz_res = 3;
-  if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 0;
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_init_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
-  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 0*sizeof(casadi_real);
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_residual(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f5(arg, res, iw, w, mem);
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_residual_checkout(void) {
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_residual_release(int mem) {
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_residual_incref(void) {
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_residual_decref(void) {
-}
-
-CASADI_SYMBOL_EXPORT casadi_int double_pendulum_residual_n_in(void) { return 5;}
-
-CASADI_SYMBOL_EXPORT casadi_int double_pendulum_residual_n_out(void) { return 1;}
-
-CASADI_SYMBOL_EXPORT casadi_real double_pendulum_residual_default_in(casadi_int i) {
-  switch (i) {
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const char* double_pendulum_residual_name_in(casadi_int i) {
-  switch (i) {
-    case 0: return "z";
-    case 1: return "x";
-    case 2: return "u";
-    case 3: return "p";
-    case 4: return "h";
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const char* double_pendulum_residual_name_out(casadi_int i) {
-  switch (i) {
-    case 0: return "r";
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_residual_sparsity_in(casadi_int i) {
-  switch (i) {
-    case 0: return casadi_s5;
-    case 1: return casadi_s4;
-    case 2: return casadi_s6;
-    case 3: return casadi_s7;
-    case 4: return casadi_s8;
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_residual_sparsity_out(casadi_int i) {
-  switch (i) {
-    case 0: return casadi_s5;
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_residual_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
-  if (sz_res) *sz_res = 1;
-  if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 0;
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_residual_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
-  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 0*sizeof(casadi_real);
-  return 0;
-}
-
-/* double_pendulum_jacobian:(z[2],x[4],u[0],p[5],h)->(drdz[2x2]) */
-static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
-  casadi_real a24, a25, a26, a27, a28;
-  a00=5.0000000000000000e-01;
-  a01=arg[4]? arg[4][0] : 0;
-  a02=(a00*a01);
-  a03=arg[1]? arg[1][0] : 0;
-  a04=(a00*a03);
-  a05=arg[0]? arg[0][0] : 0;
-  a06=(a00*a05);
-  a04=(a04+a06);
-  a06=cos(a04);
-  a05=(a05-a03);
-  a05=(a05/a01);
-  a03=arg[3]? arg[3][2] : 0;
-  a07=(a05*a03);
-  a08=sin(a04);
-  a09=(a07*a08);
-  a10=arg[0]? arg[0][1] : 0;
-  a11=arg[1]? arg[1][1] : 0;
-  a12=(a10-a11);
-  a12=(a12/a01);
-  a13=arg[3]? arg[3][3] : 0;
-  a14=(a12*a13);
-  a11=(a00*a11);
-  a10=(a00*a10);
-  a11=(a11+a10);
-  a10=sin(a11);
-  a15=(a14*a10);
-  a09=(a09+a15);
-  a09=(2.*a09);
-  a15=arg[3]? arg[3][1] : 0;
-  a16=(a00*a15);
-  a09=(a09*a16);
-  a17=(a03/a01);
-  a18=(a09*a17);
-  a17=(a08*a17);
-  a19=cos(a04);
-  a19=(a00*a19);
-  a20=(a07*a19);
-  a17=(a17+a20);
-  a17=(2.*a17);
-  a17=(a16*a17);
-  a20=(a07*a17);
-  a18=(a18+a20);
-  a18=(a06*a18);
-  a20=(a07*a09);
-  a21=sin(a04);
-  a21=(a00*a21);
-  a20=(a20*a21);
-  a18=(a18-a20);
-  a20=arg[3]? arg[3][4] : 0;
-  a21=(a20*a03);
-  a22=arg[3]? arg[3][0] : 0;
-  a21=(a21*a22);
-  a20=(a20*a15);
-  a15=(a03*a20);
-  a21=(a21+a15);
-  a05=(a05*a03);
-  a15=cos(a04);
-  a23=(a05*a15);
-  a12=(a12*a13);
-  a24=cos(a11);
-  a25=(a12*a24);
-  a23=(a23+a25);
-  a23=(2.*a23);
-  a23=(a23*a16);
-  a25=(a05*a23);
-  a21=(a21+a25);
-  a25=cos(a04);
-  a25=(a00*a25);
-  a21=(a21*a25);
-  a25=sin(a04);
-  a26=(a03/a01);
-  a27=(a23*a26);
-  a26=(a15*a26);
-  a04=sin(a04);
-  a04=(a00*a04);
-  a28=(a05*a04);
-  a26=(a26-a28);
-  a26=(2.*a26);
-  a26=(a16*a26);
-  a28=(a05*a26);
-  a27=(a27+a28);
-  a27=(a25*a27);
-  a21=(a21+a27);
-  a18=(a18-a21);
-  a18=(a02*a18);
-  a19=(a09*a19);
-  a21=(a08*a17);
-  a19=(a19+a21);
-  a19=(a03*a19);
-  a21=(a15*a26);
-  a04=(a23*a04);
-  a21=(a21-a04);
-  a21=(a03*a21);
-  a19=(a19+a21);
-  a21=casadi_sq(a03);
-  a22=(a00*a22);
-  a21=(a21*a22);
-  a22=2.;
-  a22=(a22/a01);
-  a21=(a21*a22);
-  a19=(a19+a21);
-  a18=(a18-a19);
-  if (res[0]!=0) res[0][0]=a18;
-  a18=(a00*a01);
-  a19=cos(a11);
-  a21=(a14*a17);
-  a21=(a19*a21);
-  a22=sin(a11);
-  a04=(a12*a26);
-  a04=(a22*a04);
-  a21=(a21-a04);
-  a21=(a18*a21);
-  a17=(a10*a17);
-  a17=(a13*a17);
-  a26=(a24*a26);
-  a26=(a13*a26);
-  a17=(a17+a26);
-  a21=(a21-a17);
-  if (res[0]!=0) res[0][1]=a21;
-  a21=(a13/a01);
-  a17=(a10*a21);
-  a26=cos(a11);
-  a26=(a00*a26);
-  a04=(a14*a26);
-  a17=(a17+a04);
-  a17=(2.*a17);
-  a17=(a16*a17);
-  a07=(a07*a17);
-  a06=(a06*a07);
-  a01=(a13/a01);
-  a07=(a24*a01);
-  a04=sin(a11);
-  a04=(a00*a04);
-  a27=(a12*a04);
-  a07=(a07-a27);
-  a07=(2.*a07);
-  a16=(a16*a07);
-  a05=(a05*a16);
-  a25=(a25*a05);
-  a06=(a06-a25);
-  a02=(a02*a06);
-  a08=(a08*a17);
-  a08=(a03*a08);
-  a15=(a15*a16);
-  a03=(a03*a15);
-  a08=(a08+a03);
-  a02=(a02-a08);
-  if (res[0]!=0) res[0][2]=a02;
-  a21=(a09*a21);
-  a02=(a14*a17);
-  a21=(a21+a02);
-  a19=(a19*a21);
-  a14=(a14*a09);
-  a21=sin(a11);
-  a21=(a00*a21);
-  a14=(a14*a21);
-  a19=(a19-a14);
-  a20=(a13*a20);
-  a14=(a12*a23);
-  a20=(a20+a14);
-  a11=cos(a11);
-  a00=(a00*a11);
-  a20=(a20*a00);
-  a01=(a23*a01);
-  a12=(a12*a16);
-  a01=(a01+a12);
-  a22=(a22*a01);
-  a20=(a20+a22);
-  a19=(a19-a20);
-  a18=(a18*a19);
-  a09=(a09*a26);
-  a10=(a10*a17);
-  a09=(a09+a10);
-  a09=(a13*a09);
-  a24=(a24*a16);
-  a23=(a23*a04);
-  a24=(a24-a23);
-  a13=(a13*a24);
-  a09=(a09+a13);
-  a18=(a18-a09);
-  if (res[0]!=0) res[0][3]=a18;
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_jacobian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f8(arg, res, iw, w, mem);
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_checkout(void) {
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_jacobian_release(int mem) {
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_jacobian_incref(void) {
-}
-
-CASADI_SYMBOL_EXPORT void double_pendulum_jacobian_decref(void) {
-}
-
-CASADI_SYMBOL_EXPORT casadi_int double_pendulum_jacobian_n_in(void) { return 5;}
-
-CASADI_SYMBOL_EXPORT casadi_int double_pendulum_jacobian_n_out(void) { return 1;}
-
-CASADI_SYMBOL_EXPORT casadi_real double_pendulum_jacobian_default_in(casadi_int i) {
-  switch (i) {
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const char* double_pendulum_jacobian_name_in(casadi_int i) {
-  switch (i) {
-    case 0: return "z";
-    case 1: return "x";
-    case 2: return "u";
-    case 3: return "p";
-    case 4: return "h";
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const char* double_pendulum_jacobian_name_out(casadi_int i) {
-  switch (i) {
-    case 0: return "drdz";
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_jacobian_sparsity_in(casadi_int i) {
-  switch (i) {
-    case 0: return casadi_s5;
-    case 1: return casadi_s4;
-    case 2: return casadi_s6;
-    case 3: return casadi_s7;
-    case 4: return casadi_s8;
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_jacobian_sparsity_out(casadi_int i) {
-  switch (i) {
-    case 0: return casadi_s9;
-    default: return 0;
-  }
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
-  if (sz_res) *sz_res = 1;
-  if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 0;
-  return 0;
-}
-
-CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
-  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 0*sizeof(casadi_real);
-  return 0;
-}
-
 CASADI_SYMBOL_EXPORT int double_pendulum_update(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f3(arg, res, iw, w, mem);
+  return casadi_f7(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_update_checkout(void) {
@@ -1605,18 +1813,18 @@ CASADI_SYMBOL_EXPORT const char* double_pendulum_update_name_out(casadi_int i) {
 
 CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_update_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s5;
-    case 1: return casadi_s4;
-    case 2: return casadi_s6;
-    case 3: return casadi_s7;
-    case 4: return casadi_s8;
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_update_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s4;
+    case 0: return casadi_s1;
     default: return 0;
   }
 }
@@ -1638,7 +1846,7 @@ CASADI_SYMBOL_EXPORT int double_pendulum_update_work_bytes(casadi_int *sz_arg, c
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_invariants(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f6(arg, res, iw, w, mem);
+  return casadi_f9(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_invariants_checkout(void) {
@@ -1684,18 +1892,18 @@ CASADI_SYMBOL_EXPORT const char* double_pendulum_invariants_name_out(casadi_int 
 
 CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_invariants_sparsity_in(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s5;
-    case 1: return casadi_s4;
-    case 2: return casadi_s6;
-    case 3: return casadi_s7;
-    case 4: return casadi_s8;
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_invariants_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s8;
+    case 0: return casadi_s4;
     default: return 0;
   }
 }
