@@ -152,3 +152,24 @@ def test_standalone_c_program_matches_python(tmp_path):
     assert Xc.shape == (1001, 4)
     assert np.abs(Xc[:, :2] - tr["q"]).max() <= 1e-12
     assert np.abs(Xc[:, 2:] - tr["p"]).max() <= 1e-12
+
+
+def test_run_function_and_batch_match_compiled_runs():
+    """The whole N-step run as one CasADi Function (mapaccum) and batch runs give the C result."""
+    ex = derive.models.double_pendulum()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    # near the residual's round-off floor, so that VM (fast_newton) and C (chord Newton) iterates agree
+    c = solvers.compile(eqs, tol=5e-14)
+    q0s = np.array([[1.0, 0.5], [0.2, -0.3], [-0.7, 0.1]])
+    v0s = np.zeros_like(q0s)
+    batch = c.run_batch(q0=q0s, v0=v0s, h=0.01, steps=200, params=ex.params)
+    assert len(batch) == 3
+    run200 = c.functions.run_function(200)
+    p = c.param_vector(ex.params)
+    for q0, tr in zip(q0s, batch):
+        single = c.run(q0=q0, v0=[0, 0], h=0.01, steps=200, params=ex.params)
+        assert np.array_equal(single["q"], tr["q"])
+        x0, zg0, _ = c.init(np.concatenate([q0, [0, 0]]), p, 0.01)
+        X = np.asarray(run200(x0, zg0, np.zeros((0, 200)), p, 0.01)[0])
+        assert np.abs(X.T[:, :2] - tr["q"][1:]).max() <= 1e-12
+    assert np.abs(batch[0]["q"][-1] - batch[1]["q"][-1]).max() > 1e-2

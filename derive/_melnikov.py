@@ -1,0 +1,272 @@
+"""Periodically perturbed planar Hamiltonian systems (DESIGN.md section 1.4): the symbolic model.
+
+    x' = J grad H(x) + eps g(x, theta),  theta = nu t,  J = [[0, 1], [-1, 0]],
+
+with g 2*pi-periodic in theta. :class:`PlanarHamiltonian` is plain data plus validation (every
+problem reported at once in one :class:`ModelError`); :meth:`PlanarHamiltonian.fourier_modes`
+expands g in Fourier modes of theta, symbolically when g is a trigonometric polynomial in theta.
+The numerics (orbit family, period function, Melnikov functions, verdicts) live in
+``solvers._melnikov``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import sympy as sp
+
+from ._model import ModelError
+
+__all__ = ["PlanarHamiltonian", "FourierModes", "NON_ANALYTIC"]
+
+#: sympy functions that make an expression non-analytic (hypothesis (M2) fails where they switch).
+NON_ANALYTIC = (sp.Abs, sp.sign, sp.Piecewise, sp.floor, sp.ceiling, sp.Min, sp.Max, sp.Heaviside)
+
+
+@dataclass(frozen=True)
+class FourierModes:
+    """g(x, theta) = sum_j g_j(x) e^{i j theta}, j = -K..K, with g_{-j} = conj(g_j) (g is real).
+
+    Attributes
+    ----------
+    real, imag : dict j -> (expr, expr)
+        Real and imaginary parts of the vector g_j(x) for j = 0..K (sympy, in x and params).
+        Empty when ``exact`` is False.
+    exact : bool
+        True if g is a trigonometric polynomial in theta and the modes are its exact expansion;
+        False if g must be expanded numerically (the solvers sample it in theta).
+    reason : str
+        Why the symbolic expansion was not possible (when ``exact`` is False).
+    """
+
+    real: dict[int, tuple[sp.Expr, sp.Expr]]
+    imag: dict[int, tuple[sp.Expr, sp.Expr]]
+    exact: bool
+    reason: str = ""
+
+    @property
+    def orders(self) -> tuple[int, ...]:
+        """The mode numbers j >= 0 present (exact expansion only)."""
+        return tuple(sorted(self.real))
+
+
+@dataclass(frozen=True, eq=False)
+class PlanarHamiltonian:
+    """A planar Hamiltonian system with a (periodic) perturbation, x' = J grad H + eps g(x, theta).
+
+    Parameters
+    ----------
+    x : sequence of 2 Symbol
+        Phase-space coordinates (x1, x2); x1' = dH/dx2, x2' = -dH/dx1.
+    hamiltonian : sympy.Expr
+        H(x; params), analytic.
+    perturbation : sequence of 2 Expr, optional
+        g(x, theta; params). Default zero (then only the period function is available).
+    frequency : number or Symbol, optional
+        nu > 0 with theta = nu t. Required when g depends on ``theta``. A Symbol must be in
+        ``params`` and gets its (positive) value at run time.
+    theta : Symbol, optional
+        The phase symbol in g. Required when g depends on time.
+    params : sequence of Symbol
+        Every other symbol in H, g and nu.
+    name : str
+        A valid identifier (names the generated C).
+
+    Raises
+    ------
+    ModelError
+        Listing every problem: sizes, undeclared or duplicated symbols, nu <= 0, g not
+        2*pi-periodic in theta, H independent of x.
+
+    Examples
+    --------
+    >>> x1, x2, th = sp.symbols("x1 x2 theta", real=True)
+    >>> gam, dl, nu = sp.symbols("gamma delta nu", positive=True)
+    >>> duffing = PlanarHamiltonian((x1, x2), x2**2/2 - x1**2/2 + x1**4/4,
+    ...     perturbation=(0, gam*sp.cos(th) - dl*x2), frequency=nu, theta=th, params=[gam, dl, nu])
+    >>> duffing.fourier_modes().orders
+    (0, 1)
+    """
+
+    x: tuple[sp.Symbol, sp.Symbol]
+    hamiltonian: sp.Expr
+    perturbation: tuple[sp.Expr, sp.Expr] = (sp.S.Zero, sp.S.Zero)
+    frequency: sp.Expr | float | None = None
+    theta: sp.Symbol | None = None
+    params: tuple[sp.Symbol, ...] = ()
+    name: str = "planar"
+    _modes: list = field(init=False, default_factory=list, repr=False)
+
+    def __post_init__(self):
+        problems: list[str] = []
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        set_("x", tuple(self.x) if not isinstance(self.x, sp.Basic) else (self.x,))
+        set_("params", tuple(self.params))
+        set_("hamiltonian", sp.sympify(self.hamiltonian))
+        g = self.perturbation
+        g = tuple(g) if isinstance(g, (list, tuple, sp.MatrixBase)) else (g,)
+        set_("perturbation", tuple(sp.sympify(gi) for gi in g))
+        if self.frequency is not None:
+            set_("frequency", sp.sympify(self.frequency))
+
+        if not self.name.isidentifier():
+            problems.append(f"name {self.name!r} must be a valid identifier (it names C symbols)")
+        if len(self.x) != 2:
+            problems.append(f"x must hold exactly 2 symbols (x1, x2) for a planar system, got {len(self.x)}")
+        if len(self.perturbation) != 2:
+            problems.append(f"perturbation must have 2 components (g1, g2), got {len(self.perturbation)}")
+        roles = {"x": self.x, "params": self.params, "theta": (self.theta,) if self.theta is not None else ()}
+        for key, syms in roles.items():
+            bad = [s for s in syms if not isinstance(s, sp.Symbol)]
+            if bad:
+                problems.append(f"{key} must hold plain sympy Symbols; not symbols: {bad}")
+        all_syms = [s for syms in roles.values() for s in syms]
+        dup = sorted({str(s) for s in all_syms if all_syms.count(s) > 1})
+        if dup:
+            problems.append(f"symbols used in more than one role (x, params, theta): {dup}")
+
+        xs, ps = set(self.x), set(self.params)
+        th = {self.theta} if self.theta is not None else set()
+        H = self.hamiltonian
+        if extra := H.free_symbols - xs - ps:
+            problems.append(f"the Hamiltonian uses undeclared symbols {sorted(map(str, extra))}; add them to params=")
+        if not (H.free_symbols & xs):
+            problems.append("the Hamiltonian does not depend on x; there is no unperturbed flow")
+        for i, gi in enumerate(self.perturbation):
+            if extra := gi.free_symbols - xs - ps - th:
+                hint = ("pass the phase symbol as theta= (and nu as frequency=)" if self.theta is None
+                        else "add them to params=")
+                problems.append(f"perturbation[{i}] uses undeclared symbols {sorted(map(str, extra))}; {hint}")
+        timedep = any(self.theta in gi.free_symbols for gi in self.perturbation) if self.theta else False
+        nu = self.frequency
+        if timedep and nu is None:
+            problems.append("g depends on theta but no frequency nu was given; pass frequency=nu (> 0)")
+        if nu is not None:
+            if extra := nu.free_symbols - ps:
+                problems.append(f"frequency uses undeclared symbols {sorted(map(str, extra))}; add them to params=")
+            elif not nu.free_symbols:
+                if not nu.is_real or not nu > 0:
+                    problems.append(f"frequency nu = {nu} must be a real number > 0 (theta = nu t)")
+            elif nu.is_positive is False:
+                problems.append(f"frequency nu = {nu} cannot be positive; it must be > 0")
+        if not problems and timedep:
+            modes = self._expand()
+            self._modes.append(modes)
+            if not modes.exact:
+                msg = self._check_periodic_numerically()
+                if msg:
+                    problems.append(msg)
+            elif modes.reason:
+                problems.append(modes.reason)
+        if problems:
+            raise ModelError(f"PlanarHamiltonian {self.name!r}", problems)
+
+    # -- derived quantities ---------------------------------------------------------------------
+    @property
+    def is_autonomous(self) -> bool:
+        """True if g does not depend on theta."""
+        return self.theta is None or not any(self.theta in gi.free_symbols for gi in self.perturbation)
+
+    def gradient(self) -> tuple[sp.Expr, sp.Expr]:
+        """grad H = (dH/dx1, dH/dx2)."""
+        return tuple(sp.diff(self.hamiltonian, xi) for xi in self.x)
+
+    def vector_field(self) -> tuple[sp.Expr, sp.Expr]:
+        """The unperturbed field J grad H = (dH/dx2, -dH/dx1)."""
+        h1, h2 = self.gradient()
+        return (h2, -h1)
+
+    def divergence(self) -> sp.Expr:
+        """div g (with respect to x; theta held fixed)."""
+        return sp.diff(self.perturbation[0], self.x[0]) + sp.diff(self.perturbation[1], self.x[1])
+
+    def melnikov_integrand(self) -> sp.Expr:
+        """grad H . g (the integrand of every Melnikov function)."""
+        h1, h2 = self.gradient()
+        return h1 * self.perturbation[0] + h2 * self.perturbation[1]
+
+    def non_analytic(self) -> list[str]:
+        """Non-analytic pieces of H, g (Abs, sign, Piecewise, ...): hypothesis (M2) needs none."""
+        out = []
+        for label, e in (("H", self.hamiltonian), ("g1", self.perturbation[0]), ("g2", self.perturbation[1])):
+            for f in NON_ANALYTIC:
+                if e.has(f):
+                    out.append(f"{label} contains {f.__name__}")
+        return out
+
+    def divergence_sign(self) -> int | None:
+        """Sign of div g decided symbolically by sympy under the symbols' assumptions.
+
+        Returns -1 (negative everywhere), +1 (positive everywhere), 0 (identically zero) or None
+        (sympy cannot decide; the solvers then sample it and say so).
+        """
+        d = sp.simplify(self.divergence())
+        if d == 0:
+            return 0
+        if d.is_negative:
+            return -1
+        if d.is_positive:
+            return 1
+        return None
+
+    def fourier_modes(self) -> FourierModes:
+        """Fourier modes of g in theta (exact for trigonometric polynomials in theta)."""
+        if self.is_autonomous:
+            g = self.perturbation
+            return FourierModes({0: (g[0], g[1])}, {0: (sp.S.Zero, sp.S.Zero)}, True)
+        return self._modes[0]
+
+    # -- internals ------------------------------------------------------------------------------
+    def _real_dummies(self):
+        syms = [*self.x, *self.params]
+        dummies = [sp.Dummy(str(s), real=True) for s in syms]
+        return dict(zip(syms, dummies)), dict(zip(dummies, syms))
+
+    def _expand(self) -> FourierModes:
+        """Exact modes via theta -> -i log z, exp(i k theta) -> z^k; a Laurent polynomial in z."""
+        fwd, back = self._real_dummies()
+        z = sp.Dummy("z")
+        per_comp: list[dict[int, sp.Expr]] = []
+        for gi in self.perturbation:
+            e = sp.expand(sp.sympify(gi).subs(fwd).rewrite(sp.exp), power_exp=True)
+            e = sp.expand(sp.powsimp(e.subs(self.theta, -sp.I * sp.log(z)), force=True), power_exp=True)
+            coeffs: dict[int, sp.Expr] = {}
+            for term in sp.Add.make_args(e):
+                c, k = term.as_coeff_exponent(z)
+                if c.has(z) or not k.is_number:
+                    return FourierModes({}, {}, False, f"g is not a trigonometric polynomial in theta ({gi})")
+                if not k.is_integer:
+                    return FourierModes({}, {}, True,
+                                        f"g is not 2*pi-periodic in theta: {gi} has the frequency {k} "
+                                        "(theta enters as sin/cos/exp of a non-integer multiple); rescale "
+                                        "theta so that g has period 2*pi and adjust frequency=")
+                coeffs[int(k)] = coeffs.get(int(k), sp.S.Zero) + c
+            per_comp.append(coeffs)
+        orders = sorted({abs(k) for c in per_comp for k in c} | {0})
+        real, imag = {}, {}
+        for j in orders:
+            parts = [sp.expand_complex(c.get(j, sp.S.Zero)).as_real_imag() for c in per_comp]
+            re = tuple(sp.simplify(p[0]).subs(back) for p in parts)
+            im = tuple(sp.simplify(p[1]).subs(back) for p in parts)
+            if j == 0 or any(r != 0 for r in re) or any(i != 0 for i in im):
+                real[j], imag[j] = re, im
+        return FourierModes(real, imag, True)
+
+    def _check_periodic_numerically(self, samples: int = 6) -> str:
+        """'' if g(x, theta + 2 pi) = g(x, theta) at random points, else a message."""
+        syms = [*self.x, *self.params, self.theta]
+        f = sp.lambdify(syms, list(self.perturbation), modules="numpy")
+        rng = np.random.default_rng(7)
+        for _ in range(samples):
+            v = rng.uniform(0.2, 1.3, len(syms))
+            a = np.asarray(f(*v), dtype=float)
+            v2 = v.copy()
+            v2[-1] += 2 * np.pi
+            b = np.asarray(f(*v2), dtype=float)
+            if not np.all(np.isfinite(a)) or np.max(np.abs(a - b)) > 1e-9 * (1 + np.max(np.abs(a))):
+                return (f"g is not 2*pi-periodic in theta: g(x, theta + 2 pi) - g(x, theta) = "
+                        f"{np.max(np.abs(a - b)):.3g} at a random point; rescale theta so that g has "
+                        "period 2*pi and adjust frequency=")
+        return ""
+

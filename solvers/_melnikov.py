@@ -1,0 +1,660 @@
+"""Melnikov analysis of x' = J grad H(x) + eps g(x, nu t) (DESIGN.md section 1.4).
+
+:func:`melnikov` finds the centre, the family of periodic orbits around it (its end: a saddle
+level, the separatrix, where T -> infinity), and returns a :class:`MelnikovAnalysis` with the
+period function T(alpha) and T'(alpha) (variational equations), the resonances
+T(alpha) = 2 pi l / (m nu), the subharmonic Melnikov functions M^{m/l}(tau) (Fourier
+coefficients, constancy, simple zeros), the autonomous M(alpha) with the Green's-theorem check,
+the divergence-sign test, shooting for the perturbed subharmonic orbit and the verdict.
+
+Every orbit integral runs in compiled code (``solvers._melnikov_compile``); Python only drives
+root finding on a handful of numbers per orbit.
+
+Phase convention: x^alpha(0) is the point of the orbit on the section ray xc + r e (r > 0), and
+
+    M^{m/l}(tau) = int_0^{2 pi l / nu} grad H(x^alpha(t)) . g(x^alpha(t), nu t + tau) dt
+                 = sum_j c_j e^{i j tau},  c_j = m [m | j] int_0^T grad H . g_j(x^alpha) e^{i j nu t} dt
+
+(over l forcing periods = m orbit periods, only modes j divisible by m survive, as gcd(l, m) = 1).
+A simple zero tau* predicts a 2 pi l / nu-periodic orbit of the perturbed system through
+x^alpha(-tau*/nu) + O(eps) at t = 0.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from derive import ModelError
+from derive._melnikov import PlanarHamiltonian
+
+from ._melnikov_compile import MelnikovFunctions, build_melnikov_functions
+
+__all__ = ["melnikov", "MelnikovAnalysis", "Resonance", "SubharmonicMelnikov", "PeriodicOrbit",
+           "Verdict", "Check", "FamilyEnd", "MelnikovError"]
+
+
+class MelnikovError(ValueError):
+    """The analysis cannot proceed (no centre, empty family, shooting failed, ...)."""
+
+
+@dataclass(frozen=True)
+class Check:
+    """One verified (or failed) hypothesis: ``ok`` True/False, and how it was decided."""
+
+    ok: bool
+    how: str
+
+    def __str__(self) -> str:
+        return f"{'holds' if self.ok else 'FAILS'}: {self.how}"
+
+
+@dataclass(frozen=True)
+class FamilyEnd:
+    """The outer end of the family: a saddle level (separatrix) or the search radius."""
+
+    alpha: float
+    kind: str                     # "separatrix" or "radius"
+    saddle: np.ndarray | None     # the saddle point (separatrix only)
+    note: str
+
+
+@dataclass(frozen=True)
+class Resonance:
+    """An orbit with T(alpha) = 2 pi l / (m nu): l forcing periods = m orbit periods."""
+
+    l: int
+    m: int
+    alpha: float
+    r: float
+    period: float
+    dperiod: float                # T'(alpha)
+    residual: float               # |T - 2 pi l/(m nu)| / T reached
+
+
+@dataclass
+class SubharmonicMelnikov:
+    """M^{m/l}(tau) = c_0 + 2 Re sum_{j >= 1} c_j e^{i j tau}.
+
+    Attributes
+    ----------
+    resonance : Resonance
+    coefficients : dict j -> complex (j >= 0; c_{-j} = conj(c_j))
+    scale : float
+        m int |grad H| sum_j |g_j| dt: "constant" / "zero" are decided relative to it.
+    is_constant, is_zero : bool
+    zeros, slopes : ndarray
+        Zeros tau in [0, 2 pi) and M'(tau) there; ``simple`` marks |M'| above round-off.
+    """
+
+    resonance: Resonance
+    nu: float
+    coefficients: dict[int, complex]
+    scale: float
+    is_constant: bool
+    is_zero: bool
+    zeros: np.ndarray
+    slopes: np.ndarray
+    simple: np.ndarray
+
+    def __call__(self, tau) -> np.ndarray:
+        tau = np.asarray(tau, dtype=float)
+        out = np.full(tau.shape, self.coefficients.get(0, 0).real)
+        for j, c in self.coefficients.items():
+            if j > 0:
+                out = out + 2 * np.real(c * np.exp(1j * j * tau))
+        return out
+
+    def derivative(self, tau) -> np.ndarray:
+        tau = np.asarray(tau, dtype=float)
+        out = np.zeros(tau.shape)
+        for j, c in self.coefficients.items():
+            if j > 0:
+                out = out + 2 * np.real(1j * j * c * np.exp(1j * j * tau))
+        return out
+
+    def __repr__(self) -> str:
+        r = self.resonance
+        cs = ", ".join(f"c{j}={c.real:.6g}{c.imag:+.6g}i" for j, c in sorted(self.coefficients.items()))
+        return (f"M^{r.m}/{r.l}(tau) at alpha={r.alpha:.12g}: {cs}; "
+                f"{'constant' if self.is_constant else f'{self.simple.sum()} simple zeros'}")
+
+
+@dataclass(frozen=True)
+class PeriodicOrbit:
+    """A 2 pi l / nu-periodic orbit of the perturbed system found by shooting."""
+
+    eps: float
+    x0: np.ndarray
+    guess: np.ndarray              # x^alpha(-tau*/nu), the Melnikov prediction
+    tau: float                     # the zero tau*
+    distance: float                # max_t |x_eps(t) - x^alpha(t - tau*/nu)| over the period
+    phase_shift: float             # tau_eps - tau* (tangential offset of x0, in tau units)
+    residual: float                # |Phi(x0) - x0| reached
+    iterations: int
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The conclusion of the theorem of DESIGN.md 1.4, with the hypotheses and the evidence."""
+
+    status: str                    # "not integrable" | "does not apply" | "inconclusive"
+    statement: str
+    hypotheses: dict[str, Check]
+    evidence: tuple[str, ...]
+
+    def __str__(self) -> str:
+        lines = [self.statement] + [f"  ({k}) {v}" for k, v in self.hypotheses.items()]
+        return "\n".join(lines + [f"  - {e}" for e in self.evidence])
+
+
+def melnikov(model: PlanarHamiltonian, params: Mapping[sp.Symbol, float] | None = None, centre=(0.0, 0.0), *,
+             direction=(1.0, 0.0), parameter: str = "energy", alpha_range: tuple[float, float] | None = None,
+             radius: float = 10.0, steps: int = 800, shoot_steps: int = 1600,
+             backend: str = "c") -> "MelnikovAnalysis":
+    """Set up the Melnikov analysis of ``model`` around the centre nearest ``centre``.
+
+    Parameters
+    ----------
+    model : derive.PlanarHamiltonian
+    params : dict Symbol -> float
+        A value for every parameter of the model.
+    centre : pair of float
+        A guess; Newton on grad H = 0 polishes it. It must be a centre (definite Hessian).
+    direction : pair of float
+        The Poincare section is the ray centre + r * direction, r > 0.
+    parameter : {'energy', 'amplitude'}
+        alpha = H on the orbit, or alpha = r where the orbit crosses the section.
+    alpha_range : (float, float), optional
+        The part of the family to analyse. Default: from the centre to the separatrix (minus
+        1e-3 of the range, more if needed to keep the period error estimate below 1e-11);
+        required when no saddle level is found within ``radius``.
+    radius : float
+        How far from the centre to look for the end of the family.
+    steps : int
+        RK8 steps per orbit (in the flow angle); the accuracy check uses twice as many.
+    backend : {'c', 'vm'}
+
+    Raises
+    ------
+    ModelError
+        Missing or non-positive parameter values, nu <= 0.
+    MelnikovError
+        No centre near the guess, alpha_range outside the closed level sets.
+    """
+    return MelnikovAnalysis(model, dict(params or {}), centre, direction=direction, parameter=parameter,
+                            alpha_range=alpha_range, radius=radius, steps=steps, shoot_steps=shoot_steps,
+                            backend=backend)
+
+
+class MelnikovAnalysis:
+    """The periodic-orbit family of a planar Hamiltonian system and its Melnikov functions.
+
+    Build it with :func:`melnikov`. Attributes: ``centre``, ``h_centre``, ``sigma`` (+1 if the
+    orbits run counter-clockwise), ``end`` (:class:`FamilyEnd`), ``alpha_range``, ``nu``.
+    """
+
+    def __init__(self, model, params, centre, *, direction, parameter, alpha_range, radius, steps,
+                 shoot_steps, backend):
+        if not isinstance(model, PlanarHamiltonian):
+            raise TypeError(f"model must be a derive.PlanarHamiltonian, got {type(model).__name__}")
+        problems = [f"no value for parameter {s}" for s in model.params if s not in params]
+        extra = [str(k) for k in params if k not in model.params]
+        if extra:
+            problems.append(f"values given for symbols that are not parameters of the model: {extra}")
+        if parameter not in ("energy", "amplitude"):
+            problems.append(f"parameter must be 'energy' or 'amplitude', got {parameter!r}")
+        nu = None
+        if not problems and model.frequency is not None:
+            nu = float(model.frequency.subs(params))
+            if not nu > 0:
+                problems.append(f"frequency nu = {model.frequency} = {nu} must be > 0; give a positive value")
+        if problems:
+            raise ModelError(f"melnikov({model.name!r})", problems)
+        self.model, self.params, self.parameter = model, params, parameter
+        self.p = np.array([float(params[s]) for s in model.params], dtype=float)
+        self.nu = nu if nu is not None else 0.0
+        e = np.asarray(direction, dtype=float)
+        if e.shape != (2,) or not np.linalg.norm(e) > 0:
+            raise MelnikovError(f"direction must be a non-zero 2-vector, got {direction!r}")
+        self.e = e / np.linalg.norm(e)
+        self.f: MelnikovFunctions = build_melnikov_functions(model, steps=steps, shoot_steps=shoot_steps,
+                                                             backend=backend)
+        self._maps: dict = {}
+        self.centre, self.h_centre, self.s_h = self._find_centre(np.asarray(centre, dtype=float))
+        self.sigma = -self.s_h   # minimum of H: clockwise (x1' = H_x2), maximum: counter-clockwise
+        self.end = self._find_end(radius)
+        self.r_end = self._r_of_h(np.array([self.end.alpha]), 0.0, self._ray_limit)[0] if self.end.kind == "separatrix" \
+            else self._ray_limit
+        self.alpha_range = self._set_range(alpha_range)
+
+    # -- family -------------------------------------------------------------------------------
+    def _ham(self, X: np.ndarray):
+        n = X.shape[1]
+        F = self._maps.setdefault(("ham", n), self.f.ham.map(n))
+        H, g, h = F(X, self.p)
+        return np.array(H).ravel(), np.array(g), np.array(h)   # h: 2 x 2n (Hessians side by side)
+
+    def _find_centre(self, guess: np.ndarray):
+        x = guess.copy()
+        for _ in range(50):
+            _, g, h = self.f.ham(x, self.p)
+            g, h = np.array(g).ravel(), np.array(h)
+            try:
+                dx = np.linalg.solve(h, g)
+            except np.linalg.LinAlgError:
+                break
+            x = x - dx
+            if np.linalg.norm(dx) <= 1e-15 * (1 + np.linalg.norm(x)):
+                break
+        H, g, h = self.f.ham(x, self.p)
+        g, h = np.array(g).ravel(), np.array(h)
+        if not np.all(np.isfinite(x)) or np.linalg.norm(g) > 1e-10 * (1 + abs(float(H))):
+            raise MelnikovError(f"no critical point of H found near {guess.tolist()} (Newton on grad H = 0 "
+                                f"ended at {x.tolist()} with |grad H| = {np.linalg.norm(g):.3g}); give a better "
+                                "centre= guess")
+        det = np.linalg.det(h)
+        if not det > 1e-12 * max(1.0, np.abs(h).max()) ** 2:
+            kind = "a saddle" if det < 0 else "degenerate"
+            raise MelnikovError(f"H has no centre near {guess.tolist()}: the critical point {x.tolist()} is {kind} "
+                                f"(det Hessian = {det:.3g}); periodic orbits surround a centre (det > 0). Give "
+                                "centre= near a minimum or maximum of H")
+        return x, float(H), 1.0 if h[0, 0] > 0 else -1.0
+
+    def _find_end(self, radius: float) -> FamilyEnd:
+        """Lowest level (in s_h H) at which a ray from the centre stops climbing: the separatrix."""
+        nd, nr = 96, 2000
+        ang = np.linspace(0, 2 * np.pi, nd, endpoint=False)
+        rs = np.linspace(0, radius, nr + 1)[1:]
+        D = np.stack([np.cos(ang), np.sin(ang)])
+        X = (self.centre[:, None, None] + D[:, :, None] * rs[None, None, :]).reshape(2, -1)
+        Hs = self.s_h * (self._ham(X)[0].reshape(nd, nr) - self.h_centre)
+        Hs = np.where(np.isfinite(Hs), Hs, -np.inf)
+        drop = np.diff(Hs, axis=1) <= 0
+        first = np.where(drop.any(axis=1), drop.argmax(axis=1), nr - 1)
+        peaks = Hs[np.arange(nd), first]
+        i = int(np.argmin(peaks))
+        # along the section ray: how far H keeps climbing (bounds the root search for r(alpha))
+        Xe = self.centre[:, None] + self.e[:, None] * rs[None, :]
+        He = self.s_h * (self._ham(Xe)[0] - self.h_centre)
+        de = np.diff(He) <= 0
+        self._ray_limit = float(rs[de.argmax()] if de.any() else rs[-1])
+        if not drop[i].any():
+            return FamilyEnd(self.h_centre + self.s_h * float(peaks.min()), "radius", None,
+                             f"no saddle level found within radius {radius}; the family was followed up to it")
+        x = self.centre + D[:, i] * rs[first[i]]
+        for _ in range(60):   # polish the saddle
+            _, g, h = self.f.ham(x, self.p)
+            g, h = np.array(g).ravel(), np.array(h)
+            dx = np.linalg.lstsq(h, g, rcond=None)[0]
+            x = x - dx
+            if np.linalg.norm(dx) < 1e-15 * (1 + np.linalg.norm(x)):
+                break
+        H, g, h = self.f.ham(x, self.p)
+        if np.linalg.norm(np.array(g)) < 1e-9 and np.linalg.det(np.array(h)) < 0:
+            return FamilyEnd(float(H), "separatrix", x, f"saddle at {np.round(x, 12).tolist()}, H = {float(H):.12g}")
+        return FamilyEnd(self.h_centre + self.s_h * float(peaks[i]), "radius", None,
+                         "the level sets stop being closed (ray maximum) but no saddle was found there")
+
+    def _r_of_h(self, h: np.ndarray, lo: float, hi: float) -> np.ndarray:
+        """r with H(centre + r e) = h on the section ray (vectorised safeguarded Newton)."""
+        target = self.s_h * (np.asarray(h, dtype=float) - self.h_centre)
+        a, b = np.full(target.shape, lo), np.full(target.shape, hi)
+        r = (a + b) / 2
+        for _ in range(200):
+            X = self.centre[:, None] + self.e[:, None] * r[None, :]
+            H, g, _ = self._ham(X)
+            F = self.s_h * (H - self.h_centre) - target
+            dF = self.s_h * (self.e @ g)
+            a, b = np.where(F < 0, r, a), np.where(F >= 0, r, b)
+            rn = r - F / np.where(dF != 0, dF, np.inf)
+            rn = np.where((rn > a) & (rn < b), rn, (a + b) / 2)
+            if np.all(np.abs(rn - r) <= 4e-16 * np.abs(r)):
+                return rn
+            r = rn
+        return r
+
+    def _set_range(self, alpha_range):
+        lo_h, hi_h = self.h_centre, self.end.alpha
+        if self.parameter == "energy":
+            full = tuple(sorted((lo_h, hi_h)))
+        else:
+            full = (0.0, self.r_end)
+        if alpha_range is None:
+            if self.end.kind != "separatrix":
+                raise MelnikovError(f"{self.end.note}; give alpha_range=(a1, a2) inside {full} "
+                                    f"({self.parameter} of closed orbits around the centre)")
+            # stop short of the separatrix where T -> infinity: back off until the period error
+            # estimate (N vs 2N steps) is below 1e-11
+            d = full[1] - full[0]
+            lo = full[0] + 1e-4 * d
+            for k in range(12):
+                hi = full[1] - 1e-3 * 2**k * d if self.s_h > 0 or self.parameter == "amplitude" else None
+                if hi is None:   # maximum centre, energy: the family runs downwards from h_centre
+                    lo, hi = full[0] + 1e-3 * 2**k * d, full[1] - 1e-4 * d
+                    edge = lo
+                else:
+                    edge = hi
+                self.alpha_range = (lo, hi)
+                if self.period_error(edge)[0] <= 1e-11:
+                    break
+            return (lo, hi)
+        a1, a2 = map(float, alpha_range)
+        if not (full[0] < a1 < a2 < full[1]):
+            raise MelnikovError(f"alpha_range {alpha_range} is not inside the closed level sets around the centre "
+                                f"{np.round(self.centre, 12).tolist()}: {self.parameter} must lie in the open interval "
+                                f"{full} ({self.end.note}); H has no centre family there")
+        return (a1, a2)
+
+    def r_of_alpha(self, alpha) -> np.ndarray:
+        """Where the orbit alpha crosses the section ray (distance from the centre)."""
+        alpha = np.atleast_1d(np.asarray(alpha, dtype=float))
+        if self.parameter == "amplitude":
+            return alpha.copy()
+        return self._r_of_h(alpha, 0.0, self.r_end)
+
+    def alpha_of_r(self, r) -> tuple[np.ndarray, np.ndarray]:
+        """alpha(r) and d alpha / dr."""
+        r = np.atleast_1d(np.asarray(r, dtype=float))
+        if self.parameter == "amplitude":
+            return r.copy(), np.ones_like(r)
+        H, g, _ = self._ham(self.centre[:, None] + self.e[:, None] * r[None, :])
+        return H, self.e @ g
+
+    def _orbits(self, r: np.ndarray, check: bool = False) -> np.ndarray:
+        """Final states y(2 pi) (ny x n) of the orbits through centre + r e, in one compiled call."""
+        fn = self.f.orbit_check if check else self.f.orbit_end
+        n = r.size
+        F = self._maps.setdefault((fn.name(), n), fn.map(n))
+        Y = np.array(F(r[None, :], self.centre, self.e, self.sigma, self.p, self.nu))
+        if not np.all(np.isfinite(Y[:9])) or np.any(Y[6] <= 0):
+            bad = r[~np.isfinite(Y[2]) | (Y[6] <= 0)]
+            raise MelnikovError(f"orbits crossing the section at r = {bad[:3].tolist()} are not star-shaped about "
+                                "the centre (the flow angle stops increasing): not closed level sets of one "
+                                "family, or too close to the separatrix; narrow alpha_range")
+        return Y
+
+    def period(self, alpha) -> np.ndarray:
+        """T(alpha) (RK8, ``steps`` steps in the flow angle)."""
+        return self._orbits(self.r_of_alpha(alpha))[2]
+
+    def period_derivative(self, alpha) -> np.ndarray:
+        """T'(alpha) from the variational equations (dt(2 pi) for dx(0) = e), / (d alpha / dr)."""
+        r = self.r_of_alpha(alpha)
+        return self._orbits(r)[5] / self.alpha_of_r(r)[1]
+
+    def period_error(self, alpha) -> np.ndarray:
+        """|T_N - T_2N| / T: the integration error estimate of :meth:`period`."""
+        r = self.r_of_alpha(alpha)
+        a, b = self._orbits(r)[2], self._orbits(r, check=True)[2]
+        return np.abs(a - b) / np.abs(b)
+
+    def orbit(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+        """(t, x) along the orbit alpha, at the ``steps + 1`` RK8 nodes of the flow angle."""
+        r = float(self.r_of_alpha(alpha)[0])
+        Y = np.array(self.f.orbit_path(r, self.centre, self.e, self.sigma, self.p, self.nu))
+        return Y[2], Y[0:2]
+
+    # -- resonances and Melnikov functions ----------------------------------------------------
+    def resonances(self, l_max: int = 20, m_max: int = 20, nu: float | None = None, grid: int = 64) -> list[Resonance]:
+        """All alpha in ``alpha_range`` with T(alpha) = 2 pi l / (m nu), gcd(l, m) = 1, l <= l_max, m <= m_max.
+
+        T is sampled on a grid; every bracketed root is refined by safeguarded Newton with T' from
+        the variational equations, all roots at once (one compiled call per iteration).
+        """
+        nu = self.nu if nu is None else float(nu)
+        if not nu > 0:
+            raise ModelError("resonances()", [f"nu = {nu} must be > 0 (the forcing frequency)"])
+        r1, r2 = np.sort(self.r_of_alpha(np.array(self.alpha_range)))
+        s = (1 - np.cos(np.linspace(0, np.pi, grid))) / 2        # clustered at both ends
+        rg = r1 + (r2 - r1) * s
+        Tg = self._orbits(rg)[2]
+        pairs = [(l, m) for l in range(1, l_max + 1) for m in range(1, m_max + 1) if math.gcd(l, m) == 1]
+        targets, lo, hi, who = [], [], [], []
+        for l, m in pairs:
+            T = 2 * math.pi * l / (m * nu)
+            d = Tg - T
+            for i in np.nonzero(np.sign(d[:-1]) * np.sign(d[1:]) <= 0)[0]:
+                if d[i] == 0 and i > 0:
+                    continue
+                targets.append(T); lo.append(rg[i]); hi.append(rg[i + 1]); who.append((l, m))
+        if not targets:
+            return []
+        T_t, a, b = np.array(targets), np.array(lo), np.array(hi)
+        sa = np.sign(np.interp(a, rg, Tg) - T_t)
+        r = (a + b) / 2
+        Y = self._orbits(r)
+        for _ in range(60):
+            F, dF = Y[2] - T_t, Y[5]
+            todo = np.abs(F) > 1e-14 * T_t      # a few ulps of T; Newton with exact T' gets there in ~4 steps
+            if not todo.any():
+                break
+            left = np.sign(F) == sa
+            a, b = np.where(left, r, a), np.where(left, b, r)
+            rn = r - F / np.where(dF != 0, dF, np.inf)
+            rn = np.where((rn > np.minimum(a, b)) & (rn < np.maximum(a, b)), rn, (a + b) / 2)
+            idx = np.nonzero(todo)[0]
+            r = np.where(todo, rn, r)
+            Y[:, idx] = self._orbits(r[idx])
+        alpha, dadr = self.alpha_of_r(r)
+        out = [Resonance(l, m, float(al), float(ri), float(T), float(dT / da), float(abs(T - Tt) / Tt))
+               for (l, m), al, ri, T, dT, da, Tt in zip(who, alpha, r, Y[2], Y[5], dadr, T_t)]
+        return sorted(out, key=lambda z: (z.alpha, z.l, z.m))
+
+    def resonance(self, l: int, m: int) -> Resonance:
+        """The resonance l/m (the one of lowest alpha if T is not monotone)."""
+        if math.gcd(l, m) != 1 or l < 1 or m < 1:
+            raise ValueError(f"l = {l}, m = {m} must be positive and coprime")
+        found = [z for z in self.resonances(l, m) if (z.l, z.m) == (l, m)]
+        if not found:
+            T = 2 * math.pi * l / (m * self.nu)
+            raise MelnikovError(f"no orbit with T = 2 pi l/(m nu) = {T:.6g} in alpha_range {self.alpha_range}")
+        return found[0]
+
+    def subharmonic(self, resonance: Resonance | tuple[int, int], tol: float = 1e-10) -> SubharmonicMelnikov:
+        """M^{m/l}(tau) at a resonance: Fourier coefficients, constancy, simple zeros."""
+        if self.model.is_autonomous:
+            raise MelnikovError("g does not depend on theta: use autonomous() for M(alpha)")
+        z = resonance if isinstance(resonance, Resonance) else self.resonance(*resonance)
+        y = self._orbits(np.array([z.r]))[:, 0]
+        m = z.m
+        coeffs = {}
+        for k, j in enumerate(self.f.orders):
+            c = complex(y[9 + 2 * k], y[10 + 2 * k])
+            if j == 0 or j % m == 0:
+                coeffs[j] = m * c
+        coeffs[0] = complex(coeffs.get(0, 0).real, 0.0)
+        scale = m * float(y[7])
+        nz = {j: c for j, c in coeffs.items() if j > 0 and abs(c) > tol * scale}
+        is_const = not nz
+        is_zero = is_const and abs(coeffs[0]) <= tol * scale
+        zeros, slopes = self._trig_zeros(coeffs, nz) if not is_const else (np.array([]), np.array([]))
+        sub = SubharmonicMelnikov(z, self.nu, coeffs, scale, is_const, is_zero, zeros, slopes, np.array([]))
+        amp = sum(j * abs(c) for j, c in nz.items())
+        sub.simple = np.abs(slopes) > 1e-6 * amp if len(slopes) else np.array([], dtype=bool)
+        return sub
+
+    @staticmethod
+    def _trig_zeros(coeffs, nz):
+        K = max(nz)
+        c = [coeffs.get(j, 0) for j in range(K + 1)]
+        full = [np.conj(c[j]) for j in range(K, 0, -1)] + c      # c_{-K} .. c_K
+        roots = np.roots(full[::-1])                             # highest power (c_K) first
+        taus = np.sort(np.mod(np.angle(roots[np.abs(np.abs(roots) - 1) < 1e-6]), 2 * np.pi))
+        sub = SubharmonicMelnikov(None, 0.0, coeffs, 1.0, False, False, np.array([]), np.array([]), np.array([]))
+        for _ in range(4):   # polish on the real function
+            d = sub.derivative(taus)
+            taus = taus - sub(taus) / np.where(d != 0, d, np.inf)
+        taus = np.sort(np.mod(taus, 2 * np.pi))
+        if taus.size > 1:
+            keep = np.concatenate([[True], np.diff(taus) > 1e-9])
+            taus = taus[keep]
+        return taus, sub.derivative(taus)
+
+    def autonomous(self, alpha) -> np.ndarray:
+        """M(alpha) = int_0^T grad H . g dt (g autonomous)."""
+        if not self.model.is_autonomous:
+            raise MelnikovError("g depends on theta: use subharmonic() for M^{m/l}(tau)")
+        return self._orbits(self.r_of_alpha(alpha))[9]
+
+    def green(self, alpha) -> tuple[np.ndarray, np.ndarray]:
+        """(M(alpha), -sigma * double integral of div g over the region enclosed by the orbit).
+
+        Green's theorem: int grad H . g dt = oint g2 dx1 - g1 dx2 = -sigma iint div g (sigma = +1
+        counter-clockwise). The area integral is computed independently (Gauss–Legendre along
+        rays from the centre), so agreement checks both. For periodic g it uses the mode j = 0.
+        """
+        Y = self._orbits(self.r_of_alpha(alpha))
+        return Y[9], -self.sigma * Y[8]
+
+    def divergence_test(self, samples: int = 64) -> tuple[int | None, str]:
+        """Sign of div g (mode 0): symbolic if sympy decides it, else sampled over the family's region.
+
+        Returns (sign or None, how). sign = -1/+1 means one-signed: then M(alpha) != 0 for every
+        orbit (Green), so the verdict extends to every periodic orbit of the family.
+        """
+        s = self.model.divergence_sign() if self.model.is_autonomous else None
+        if s is not None:
+            return s, f"symbolic: div g = {sp.simplify(self.model.divergence())} (sympy decides its sign: {s:+d})"
+        t, X = self.orbit(self.alpha_range[1])
+        fr = np.linspace(0, 1, samples + 1)[1:]
+        pts = (self.centre[:, None, None] + (X - self.centre[:, None])[:, :, None] * fr[None, None, :]).reshape(2, -1)
+        F = self._maps.setdefault(("divg", pts.shape[1]), self.f.divg.map(pts.shape[1]))
+        d = np.array(F(pts, self.p)).ravel()
+        lo, hi = float(d.min()), float(d.max())
+        sign = -1 if hi < 0 else (1 if lo > 0 else (0 if lo == hi == 0 else None))
+        return sign, (f"sampled (not proved) at {d.size} points of the region enclosed by the outermost orbit: "
+                      f"div g in [{lo:.6g}, {hi:.6g}]")
+
+    # -- the dynamics check -------------------------------------------------------------------
+    def shoot(self, sub: SubharmonicMelnikov, tau: float, eps: float, tol: float = 1e-11,
+              max_iter: int = 30) -> PeriodicOrbit:
+        """Find the 2 pi l / nu-periodic orbit of x' = J grad H + eps g(x, nu t) near a zero tau of M^{m/l}.
+
+        Newton on Phi(x0) - x0 = 0 (Phi the compiled RK8 flow over 2 pi l / nu, its Jacobian by
+        CasADi AD), started at the prediction x^alpha(-tau/nu).
+        """
+        z = sub.resonance
+        L = 2 * math.pi * z.l / self.nu
+        xs = self.centre + z.r * self.e
+        t_back = (-tau / self.nu) % z.period
+        guess = np.array(self.f.flow(xs, t_back, 0.0, self.p, self.nu)[0]).ravel()
+        x = guess.copy()
+        res = np.inf
+        for it in range(1, max_iter + 1):
+            xL, J = self.f.flow(x, L, eps, self.p, self.nu)
+            G = np.array(xL).ravel() - x
+            res = float(np.linalg.norm(G))
+            if res <= tol * (1 + np.linalg.norm(x)):
+                break
+            x = x - np.linalg.solve(np.array(J) - np.eye(2), G)
+        else:
+            raise MelnikovError(f"shooting for the {z.l}/{z.m} orbit at eps = {eps} did not converge "
+                                f"(|Phi(x0) - x0| = {res:.3g} after {max_iter} Newton steps); try a smaller eps")
+        ts = np.linspace(0, L, 65)
+        n = ts.size
+        F = self._maps.setdefault(("flow", n), self.f.flow.map(n))
+        Xe = np.array(F(x, ts[None, :], eps, self.p, self.nu)[0])
+        X0 = np.array(F(guess, ts[None, :], 0.0, self.p, self.nu)[0])
+        dist = float(np.max(np.linalg.norm(Xe - X0, axis=0)))
+        _, g, _ = self.f.ham(guess, self.p)
+        g = np.array(g).ravel()
+        fvec = np.array([g[1], -g[0]])
+        ds = float((x - guess) @ fvec / (fvec @ fvec))            # x0 ~ x^alpha(-tau/nu + ds)
+        return PeriodicOrbit(eps, x, guess, float(tau), dist, -self.nu * ds, res, it)
+
+    # -- hypotheses and verdict ---------------------------------------------------------------
+    def hypotheses(self, samples: int = 16) -> dict[str, Check]:
+        """(M1)-(M3) on ``alpha_range``, each with how it was decided."""
+        a1, a2 = self.alpha_range
+        al = np.linspace(a1, a2, samples)
+        r = self.r_of_alpha(al)
+        Y = self._orbits(r)
+        X0 = self.centre[:, None] + self.e[:, None] * r[None, :]
+        close = float(np.max(np.linalg.norm(Y[0:2] - X0, axis=0) / r))
+        H1 = self._ham(Y[0:2])[0]
+        drift = float(np.max(np.abs(H1 - self._ham(X0)[0])) / max(abs(self.end.alpha - self.h_centre), 1e-300))
+        err = float(np.max(self.period_error(al[[0, -1]])))
+        m1 = Check(bool(close < 1e-8 and np.all(Y[6] > 0)),
+                   f"centre {np.round(self.centre, 12).tolist()} (definite Hessian); {samples} orbits over "
+                   f"{self.parameter} in [{a1:.6g}, {a2:.6g}] integrated (RK8, {self.f.steps} steps) close on the "
+                   f"section to {close:.1e} (relative), energy drift {drift:.1e}, period error estimate {err:.1e}; "
+                   f"family end: {self.end.note}")
+        na = self.model.non_analytic()
+        m2 = Check(not na, "H and g are built from analytic functions only (symbolic scan)" if not na
+                   else "non-analytic pieces: " + "; ".join(na))
+        T, dT = Y[2], Y[5] / self.alpha_of_r(r)[1]
+        rel = np.abs(dT) * abs(a2 - a1) / T
+        i = int(np.argmax(rel))
+        m3 = Check(bool(rel.max() > 1e-8),
+                   f"T'(alpha) from the variational equations at {samples} orbits: max |T'| (a2 - a1)/T = "
+                   f"{rel.max():.3g} at alpha = {al[i]:.6g}" + ("" if rel.max() > 1e-8 else
+                   " -- T is constant to round-off: an isochronous centre"))
+        self._alpha_star = float(al[i])
+        return {"M1": m1, "M2": m2, "M3": m3}
+
+    def verdict(self, l_max: int = 20, m_max: int = 20, tol: float = 1e-10) -> Verdict:
+        """Apply the theorem of DESIGN.md 1.4 and say what was verified and how.
+
+        Periodic g: for every resonance l/m found (l <= l_max, m <= m_max) with M^{m/l} not constant
+        in tau and T' != 0 there, alpha_{l/m} is an accumulation point of the resonance set (T is
+        locally monotone, rationals are dense), so the system is not Bogoyavlenskij-integrable near
+        x^{alpha_{l/m}}. Autonomous g: M(alpha*) != 0 at an alpha* with T'(alpha*) != 0.
+        """
+        hyp = self.hypotheses()
+        ev: list[str] = []
+        failed = [k for k, c in hyp.items() if not c.ok]
+        if failed:
+            why = {"M1": "there is no verified family of periodic orbits", "M2": "H or g is not analytic",
+                   "M3": "T'(alpha) = 0 on the family (an isochronous centre)"}
+            return Verdict("does not apply", "The theorem does not apply, because " +
+                           "; ".join(f"({k}) fails: {why[k]}" for k in failed) + ".", hyp, tuple(ev))
+        if self.model.is_autonomous:
+            al = np.linspace(*self.alpha_range, 16)
+            M = self.autonomous(al)
+            scale = np.abs(self._orbits(self.r_of_alpha(al))[7])
+            ev.append(f"M(alpha) at 16 orbits: range [{M.min():.6g}, {M.max():.6g}] (scale {scale.max():.3g})")
+            if np.all(np.abs(M) <= tol * scale):
+                return Verdict("does not apply", "The theorem does not apply, because M(alpha) = 0 on the "
+                               f"whole family (|M| <= {tol:g} x scale at 16 orbits; e.g. g = J grad G).", hyp, tuple(ev))
+            a_star = float(al[np.argmax(np.abs(M) * (np.abs(self.period_derivative(al)) > 0))])
+            s, how = self.divergence_test()
+            ev.append(f"divergence test: {how}")
+            where = f"near x^alpha* (alpha* = {a_star:.6g})"
+            if s in (-1, 1):
+                where = "near every periodic orbit of the family where T' != 0 (div g has one sign, so by Green " \
+                        f"M(alpha) != 0 for all alpha; the sign was {'proved' if how.startswith('symbolic') else 'sampled'})"
+            return Verdict("not integrable", f"Not Bogoyavlenskij-integrable {where}, because (M1)-(M3) hold and "
+                           f"M(alpha*) = {float(self.autonomous(a_star)[0]):.6g} != 0.", hyp, tuple(ev))
+        res = self.resonances(l_max, m_max)
+        ev.append(f"{len(res)} resonances with l <= {l_max}, m <= {m_max} in alpha_range")
+        worst = max((z.residual for z in res), default=0.0)
+        ev.append(f"resonances solved to |T - 2 pi l/(m nu)|/T <= {worst:.1e}")
+        nonconst, zero = [], 0
+        for z in res:
+            sm = self.subharmonic(z, tol)
+            if not sm.is_constant and abs(z.dperiod) > 0:
+                nonconst.append(sm)
+            zero += sm.is_zero
+        if not res:
+            return Verdict("inconclusive", f"Inconclusive: no resonance T = 2 pi l/(m nu) with l <= {l_max}, "
+                           f"m <= {m_max} lies in alpha_range {self.alpha_range}; raise the bounds or widen the "
+                           "range.", hyp, tuple(ev))
+        if not nonconst:
+            what = "identically zero" if zero == len(res) else "constant in tau"
+            return Verdict("does not apply",
+                           f"The theorem does not apply, because M^(m/l)(tau) is {what} on every resonance found "
+                           f"(l <= {l_max}, m <= {m_max}).", hyp, tuple(ev))
+        names = ", ".join(f"{s.resonance.l}/{s.resonance.m} (alpha = {s.resonance.alpha:.10g})" for s in nonconst[:6])
+        more = f" and {len(nonconst) - 6} more" if len(nonconst) > 6 else ""
+        best = nonconst[0]
+        amp = max(abs(c) for j, c in best.coefficients.items() if j > 0)
+        return Verdict("not integrable",
+                       f"Not Bogoyavlenskij-integrable near the resonant orbits x^alpha, l/m = {names}{more}: "
+                       "(M1)-(M3) hold, T' != 0 there (so each is an accumulation point of resonances), and "
+                       f"M^(m/l)(tau) is not constant in tau (e.g. max_j>=1 |c_j| = {amp:.6g} at "
+                       f"{best.resonance.l}/{best.resonance.m}).", hyp, tuple(ev))

@@ -1,0 +1,202 @@
+"""Melnikov analysis (DESIGN.md 1.4) against closed forms, identities and the dynamics.
+
+Duffing normalisation (Guckenheimer & Holmes §4.6): H = y^2/2 - x^2/2 + x^4/4, right well,
+x^k(t) = sqrt(2/(2-k^2)) dn(t/sqrt(2-k^2), k) (x^k(0) = the rightmost point, our section),
+H_k = (k^2 - 1)/(2 - k^2)^2, T_k = 2 K(k) sqrt(2 - k^2) (scipy's ellipk takes m = k^2),
+J1 = int_0^T y^2 dt = 4 [(2-k^2) E - 2 k'^2 K] / (3 (2-k^2)^{3/2}), and for g = (0, gamma cos(nu t + tau)
+- delta y) at the resonance T = 2 pi l / nu (m = 1):
+M^{1/l}(tau) = -delta J1 + gamma sqrt(2) pi nu sech(l pi K'/K) sin tau.
+"""
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.optimize import brentq
+from scipy.special import ellipe, ellipk, iv
+
+import solvers
+from derive import ModelError, PlanarHamiltonian, models
+
+GAMMA, DELTA, NU = 0.1, 0.01, 2.0
+
+
+def duffing_closed(k):
+    k = np.asarray(k, dtype=float)
+    K, E, Kp = ellipk(k**2), ellipe(k**2), ellipk(1 - k**2)
+    s2 = 2 - k**2
+    T = 2 * K * np.sqrt(s2)
+    h = (k**2 - 1) / s2**2
+    dK = (E - (1 - k**2) * K) / (k * (1 - k**2))
+    dT_dk = 2 * dK * np.sqrt(s2) - 2 * K * k / np.sqrt(s2)
+    dh_dk = 2 * k**3 / s2**3
+    J1 = 4 * (s2 * E - 2 * (1 - k**2) * K) / (3 * s2**1.5)
+    return dict(T=T, h=h, dT=dT_dk / dh_dk, J1=J1, K=K, Kp=Kp)
+
+
+def k_of_h(h):
+    return brentq(lambda k: duffing_closed(k)["h"] - h, 1e-9, 1 - 1e-15, xtol=1e-17, rtol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def duffing():
+    ex = models.duffing_well()
+    return solvers.melnikov(ex.model, ex.params, ex.centre)
+
+
+def test_duffing_period_function_closed_form(duffing):
+    k = np.array([0.1, 0.5, 0.8, 0.95, 0.99])
+    c = duffing_closed(k)
+    T = duffing.period(c["h"])
+    assert np.max(np.abs(T / c["T"] - 1)) < 1e-12
+    dT = duffing.period_derivative(c["h"])
+    # variational equations, not differences of T. Near the centre T' is a small difference of
+    # O(1) oscillating terms (6e-9 relative at k = 0.1, r = 0.0025), so compare from k = 0.5 on.
+    assert np.max(np.abs(dT[1:] / c["dT"][1:] - 1)) < 1e-11
+    assert abs(dT[0] / c["dT"][0] - 1) < 1e-7
+    assert duffing.end.kind == "separatrix" and np.allclose(duffing.end.saddle, 0, atol=1e-12)
+    # T -> infinity at the separatrix: grows like log(1/|h|)
+    hs = -np.array([1e-2, 1e-3, 1e-4])
+    assert np.all(np.diff(duffing.period(hs)) > 2.0)
+
+
+def test_duffing_resonances(duffing):
+    res = duffing.resonances(l_max=20, m_max=20)
+    assert len(res) > 30
+    a1, a2 = duffing.alpha_range
+    for z in res:
+        assert math.gcd(z.l, z.m) == 1 and a1 <= z.alpha <= a2
+        T_target = 2 * math.pi * z.l / (z.m * NU)
+        assert z.residual < 1e-12
+        assert abs(duffing_closed(k_of_h(z.alpha))["T"] / T_target - 1) < 1e-11
+    # every admissible l/m whose period lies inside the range was found
+    Tlo, Thi = duffing.period(np.array([a1, a2]))
+    expect = {(l, m) for l in range(1, 21) for m in range(1, 21)
+              if math.gcd(l, m) == 1 and Tlo < 2 * math.pi * l / (m * NU) < Thi}
+    assert {(z.l, z.m) for z in res} == expect
+
+
+@pytest.mark.parametrize("l", [2, 3])
+def test_duffing_subharmonic_closed_form(duffing, l):
+    sub = duffing.subharmonic((l, 1))
+    k = k_of_h(sub.resonance.alpha)
+    c = duffing_closed(k)
+    amp = GAMMA * math.sqrt(2) * math.pi * NU / math.cosh(l * math.pi * c["Kp"] / c["K"])
+    assert abs(sub.coefficients[0].real / (-DELTA * c["J1"]) - 1) < 1e-10
+    # M = c0 + 2 Re(c1 e^{i tau}) = c0 + amp sin(tau)  <=>  c1 = -i amp / 2
+    assert abs(sub.coefficients[1] - (-0.5j * amp)) < 1e-10 * amp
+    assert not sub.is_constant
+    ts = np.arcsin(DELTA * c["J1"] / amp)
+    expect = np.sort(np.mod([ts, math.pi - ts], 2 * math.pi))
+    assert np.allclose(sub.zeros, expect, atol=1e-10)
+    assert np.allclose(sub.slopes, amp * np.cos(expect), rtol=1e-9) and sub.simple.all()
+    tau = np.linspace(0, 2 * np.pi, 7)
+    assert np.allclose(sub(tau), -DELTA * c["J1"] + amp * np.sin(tau), atol=1e-12)
+
+
+def test_duffing_ultrasubharmonic_is_constant(duffing):
+    # m = 2: only Fourier modes j divisible by 2 survive, and cos(theta) has none -> M = -2 delta J1
+    sub = duffing.subharmonic((3, 2))
+    c = duffing_closed(k_of_h(sub.resonance.alpha))
+    assert sub.is_constant and not sub.is_zero and sub.zeros.size == 0
+    assert abs(sub.coefficients[0].real / (-2 * DELTA * c["J1"]) - 1) < 1e-10
+
+
+def test_shooting_converges_to_predicted_orbit(duffing):
+    sub = duffing.subharmonic((2, 1))
+    for tau in sub.zeros:
+        orbits = [duffing.shoot(sub, tau, eps) for eps in (4e-3, 2e-3, 1e-3)]
+        d = np.array([o.distance for o in orbits])
+        ph = np.array([abs(o.phase_shift) for o in orbits])
+        assert all(o.residual < 1e-10 for o in orbits)
+        assert d[-1] < 0.05 and np.all(np.abs(d[:-1] / d[1:] - 2) < 0.3)      # O(eps) -> 0
+        assert np.all(ph[:-1] > ph[1:]) and ph[-1] < 0.05                        # tau_eps -> tau*
+
+
+def test_duffing_verdict(duffing):
+    v = duffing.verdict(l_max=5, m_max=5)
+    assert v.status == "not integrable" and all(c.ok for c in v.hypotheses.values())
+    assert "2/1" in v.statement
+
+
+def test_green_identity_and_divergence():
+    ex = models.damped_potential()
+    A = solvers.melnikov(ex.model, ex.params, ex.centre, alpha_range=ex.alpha_range)
+    al = np.linspace(*ex.alpha_range, 7)
+    M, G = A.green(al)
+    assert np.max(np.abs(M - G)) < 1e-10 * np.max(np.abs(M))
+    # g = (0, -x2): M = -int x2^2 dt = -(enclosed area); harmonic limit near the centre: -2 pi h
+    assert abs(A.autonomous(np.array([1e-6]))[0] / (-2 * math.pi * 1e-6) - 1) < 1e-5
+    sign, how = A.divergence_test()
+    assert sign == -1 and how.startswith("symbolic")
+    v = A.verdict()
+    assert v.status == "not integrable" and "every periodic orbit" in v.statement
+
+
+def test_negative_cases():
+    ex = models.harmonic_oscillator()
+    A = solvers.melnikov(ex.model, ex.params, ex.centre, alpha_range=ex.alpha_range)
+    assert np.allclose(A.period(np.linspace(0.1, 2, 5)), 2 * math.pi, rtol=1e-13)
+    v = A.verdict(l_max=5, m_max=5)
+    assert v.status == "does not apply" and not v.hypotheses["M3"].ok and "(M3) fails" in v.statement
+    ex = models.hamiltonian_perturbation()
+    B = solvers.melnikov(ex.model, ex.params, ex.centre)
+    v = B.verdict()
+    assert v.status == "does not apply" and "M(alpha) = 0" in v.statement and v.hypotheses["M3"].ok
+
+
+def test_numerical_fourier_modes_bessel():
+    # g2 = gamma exp(cos theta): not a trigonometric polynomial; its cos(theta) coefficient is
+    # 2 I_1(1), so c_1 = 2 I_1(1) * (the cos-forcing value), checked against the closed form.
+    ex = models.duffing_well()
+    m = ex.model
+    th, gam = m.theta, m.params[0]
+    mod = PlanarHamiltonian(m.x, m.hamiltonian, perturbation=(0, gam * sp.exp(sp.cos(th))), frequency=m.frequency,
+                            theta=th, params=m.params, name="duffing_exp")
+    assert not mod.fourier_modes().exact
+    A = solvers.melnikov(mod, ex.params, ex.centre)
+    sub = A.subharmonic((2, 1))
+    c = duffing_closed(k_of_h(sub.resonance.alpha))
+    amp = 2 * iv(1, 1.0) * GAMMA * math.sqrt(2) * math.pi * NU / math.cosh(2 * math.pi * c["Kp"] / c["K"])
+    assert abs(sub.coefficients[1] - (-0.5j * amp)) < 1e-10 * amp
+    assert abs(sub.coefficients[0]) < 1e-10 * sub.scale      # int y dt = 0 over a period
+
+
+def test_symbolic_fourier_modes():
+    x1, x2, th, phi = sp.symbols("x1 x2 theta phi", real=True)
+    g = (x1 * sp.sin(2 * th + phi)**2, sp.cos(th)**3 * x2)
+    mod = PlanarHamiltonian((x1, x2), (x1**2 + x2**2) / 2, perturbation=g, frequency=1, theta=th, params=[phi])
+    fm = mod.fourier_modes()
+    assert fm.exact and fm.orders == (0, 1, 3, 4)
+    rng = np.random.default_rng(0)
+    for a, b, t, p in rng.uniform(-2, 2, (5, 4)):
+        sub = {x1: a, x2: b, phi: p}
+        recon = np.zeros(2)
+        for j in fm.orders:
+            cj = np.array([complex(fm.real[j][i].subs(sub)) + 1j * complex(fm.imag[j][i].subs(sub)) for i in range(2)])
+            recon += (cj * np.exp(1j * j * t)).real * (1 if j == 0 else 2)
+        exact = np.array([float(gi.subs(sub | {th: t})) for gi in g])
+        assert np.allclose(recon, exact, atol=1e-13)
+
+
+def test_bad_input():
+    x1, x2, th = sp.symbols("x1 x2 theta", real=True)
+    nu = sp.Symbol("nu", positive=True)
+    with pytest.raises(ModelError, match="not 2\\*pi-periodic"):
+        PlanarHamiltonian((x1, x2), x2**2 / 2 + x1**2 / 2, perturbation=(0, sp.sin(th / 3)), frequency=1, theta=th)
+    with pytest.raises(ModelError, match="not 2\\*pi-periodic"):
+        PlanarHamiltonian((x1, x2), x2**2 / 2 + x1**2 / 2, perturbation=(0, th * x1), frequency=1, theta=th)
+    with pytest.raises(ModelError, match="must be a real number > 0"):
+        PlanarHamiltonian((x1, x2), x2**2 / 2 + x1**2 / 2, perturbation=(0, sp.cos(th)), frequency=-1, theta=th)
+    with pytest.raises(ModelError, match="(?s)4 problems.*exactly 2 symbols.*no frequency nu"):
+        PlanarHamiltonian((x1,), x2**2 / 2, perturbation=(0, sp.cos(th)), theta=th)
+    ok = PlanarHamiltonian((x1, x2), x2**2 / 2 + x1**2 / 2 - x1**3 / 3, perturbation=(0, sp.cos(th)), frequency=nu,
+                           theta=th, params=[nu], name="cubic")
+    with pytest.raises(ModelError, match="must be > 0"):
+        solvers.melnikov(ok, {nu: 0.0}, (0, 0), backend="vm")
+    with pytest.raises(ModelError, match="no value for parameter nu"):
+        solvers.melnikov(ok, {}, (0, 0), backend="vm")
+    with pytest.raises(solvers.MelnikovError, match="no centre.*saddle"):
+        solvers.melnikov(ok, {nu: 1.0}, (1.0, 0.0), backend="vm")        # (1, 0) is the saddle
+    with pytest.raises(solvers.MelnikovError, match="not inside the closed level sets"):
+        solvers.melnikov(ok, {nu: 1.0}, (0.0, 0.0), alpha_range=(0.05, 0.3), backend="vm")   # saddle level 1/6
