@@ -255,6 +255,8 @@ def _velocity_hessian_singular(L: sp.Expr, q, v, params, samples: int = 2) -> bo
         for (i, j), (pp, pm, mp, mm) in zip(pairs, vals):
             H[i, j] = H[j, i] = (pp - pm - mp + mm) / (4 * d**2)
         s = np.linalg.svd(H, compute_uv=False)
-        if not np.all(np.isfinite(s)) or s[-1] > 1e-6 * s[0]:
+        # round-off in H is ~eps |L| / d^2 ~ 2e-8 |L|: a Hessian that small is zero (L affine in v)
+        noise = 1e-6 * max(1.0, float(np.abs(vals).max()))
+        if np.all(np.isfinite(s)) and s[0] > noise and s[-1] > 1e-6 * s[0]:
             return False
     return True
