@@ -43,7 +43,7 @@ def lagrangian_functions(model: Model, prefix: str = "L") -> LagrangianFunctions
     for syms, out in ((model.q, Lq), (model.v, Lv)):
         for s in syms:
             name = f"d{prefix}_d{s}"
-            defs[name] = NamedFunction(args, sp.Derivative(L, s))
+            defs[name] = NamedFunction(args, sp.Derivative(L, s), rf"\partial_{{{sp.latex(s)}}} {prefix}")
             out.append(sp.Function(name, real=True))
     return LagrangianFunctions(sp.Function(prefix, real=True), tuple(Lq), tuple(Lv), defs)
 

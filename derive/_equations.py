@@ -24,6 +24,7 @@ class NamedFunction:
 
     args: tuple[sp.Symbol, ...]
     expr: sp.Expr
+    latex: str | None = None   # how calls are displayed, e.g. r"\partial_{\theta} L"
 
     def expand_at(self, actual) -> sp.Expr:
         """The explicit sympy value at ``actual`` (derivatives evaluated)."""
@@ -220,11 +221,21 @@ class DiscreteEquations:
             eqs += [sp.Eq(sp.Symbol(f"{s}'"), e) for s, e in zip(syms, exprs)]
         return eqs
 
+    def _display(self, e: sp.Basic) -> sp.Basic:
+        """``e`` with named-function calls renamed by their LaTeX names."""
+        names = {k: f.latex for k, f in self.functions.items() if f.latex}
+        if not names:
+            return e
+        return e.replace(lambda x: isinstance(x, sp.core.function.AppliedUndef) and x.func.__name__ in names,
+                         lambda x: sp.Function(names[x.func.__name__])(*x.args))
+
     def _repr_latex_(self) -> str:
-        rows = [sp.latex(r) + " &= 0" for r in self.residual]
+        tex = lambda e: sp.latex(self._display(e))  # noqa: E731
+        rows = [tex(r) + " &= 0" for r in self.residual]
         for (name, syms), (_, exprs) in zip(self.state, self.update):
-            rows += [sp.latex(s) + "_{k+1} &= " + sp.latex(e) for s, e in zip(syms, exprs)]
-        head = rf"\text{{{self.scheme} ({self.rule}, order {self.order}); unknowns }}" + \
+            rows += [sp.latex(s) + "_{k+1} &= " + tex(e) for s, e in zip(syms, exprs)]
+        scheme = self.scheme.replace("_", r"\_")
+        head = rf"\text{{{scheme} ({self.rule}, order {self.order}); unknowns }}" + \
             sp.latex(sp.Matrix(self.unknowns.flat()).T)
         return "$$" + head + r"\\ \begin{aligned}" + r"\\ ".join(rows) + r"\end{aligned}$$"
 

@@ -120,6 +120,7 @@ class Simulator:
             self.step, self.init = functions.step, functions.init
             self.residual, self.jacobian = functions.residual, functions.jacobian
         self._chunks: dict[int, ca.Function] = {}
+        self._linearization: ca.Function | None = None
 
     def __repr__(self) -> str:
         where = f", library={self.library.path}" if self.library else ""
@@ -381,11 +382,13 @@ class Simulator:
         Computed by implicit differentiation of the residual (CasADi differentiates through the
         Newton solve with the implicit function theorem), not by finite differences.
         """
-        f = self.functions
-        xs, us = ca.MX.sym("x", self._sizes["x"]), ca.MX.sym("u", self._sizes["u"])
-        zs, ps, hs = ca.MX.sym("zg", self._sizes["z"]), ca.MX.sym("p", self._sizes["p"]), ca.MX.sym("h")
-        xn = f.step(xs, zs, us, ps, hs)[0]
-        J = ca.Function("lin", [xs, zs, us, ps, hs], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+        if self._linearization is None:  # built once: constructing it costs milliseconds
+            f = self.functions
+            xs, us = ca.MX.sym("x", self._sizes["x"]), ca.MX.sym("u", self._sizes["u"])
+            zs, ps, hs = ca.MX.sym("zg", self._sizes["z"]), ca.MX.sym("p", self._sizes["p"]), ca.MX.sym("h")
+            xn = f.step(xs, zs, us, ps, hs)[0]
+            self._linearization = ca.Function("lin", [xs, zs, us, ps, hs], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+        J = self._linearization
         p = self.param_vector(params)
         x = np.asarray(x, dtype=float).reshape(-1)
         _, z = self.step_map(x, u, params, h, zg)

@@ -1,0 +1,206 @@
+"""Benchmark: dmech's DMOC against CasADi Opti direct collocation on Kelly's cart-pole swing-up.
+
+Run ``python benchmarks/bench_optimal_control.py`` (not a test). For N = 50, 100, 200 it solves
+the same problem (Kelly, SIAM Review 59(4) 2017: cart 1 kg, pole 0.3 kg, l = 0.5 m, g = 9.81,
+T = 2 s, d = 1 m, |u| <= 20 N, |x| <= 2 m, minimise the integral of u^2) with
+
+* dmech ``TrajectoryProblem`` (position-only DMOC, midpoint rule, SX, Ipopt/MUMPS),
+* CasADi Opti, Hermite–Simpson (Kelly's transcription, u piecewise linear),
+* CasADi Opti, degree-3 Legendre collocation (u piecewise constant, as in CasADi's example),
+
+both Opti problems expanded to SX (``expand=True``), all with the same Ipopt options, side by side
+in one process, and prints solve time, iterations, cost and time to first solution (derivation,
+NLP construction and any compilation included), with ratios to Hermite–Simpson.
+
+The functions here are also the independent reference the tests use: the continuous
+cart-pole dynamics are Kelly's closed form (his eq. E.1-E.2), written by hand, not derived by dmech.
+"""
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+KELLY = {"m1": 1.0, "m2": 0.3, "l": 0.5, "g": 9.81, "T": 2.0, "d": 1.0, "umax": 20.0, "xmax": 2.0}
+IPOPT = {"tol": 1e-10, "constr_viol_tol": 1e-10, "max_iter": 3000, "print_level": 0, "sb": "yes"}
+
+
+def cart_pole_ode(s, u, m1=KELLY["m1"], m2=KELLY["m2"], l=KELLY["l"], g=KELLY["g"]):
+    """Kelly (2017) eq. (E.1)-(E.2): s = (x, theta, x_dot, theta_dot), theta = 0 hanging down."""
+    q2, dq1, dq2 = s[1], s[2], s[3]
+    c, sn = ca.cos(q2), ca.sin(q2)
+    ddq1 = (l * m2 * sn * dq2**2 + u + m2 * g * c * sn) / (m1 + m2 * (1 - c**2))
+    ddq2 = -(l * m2 * c * sn * dq2**2 + u * c + (m1 + m2) * g * sn) / (l * m1 + l * m2 * (1 - c**2))
+    return ca.vertcat(dq1, dq2, ddq1, ddq2)
+
+
+def _boundary(opti, s0, sN, p=KELLY):
+    opti.subject_to(s0 == ca.DM([0, 0, 0, 0]))
+    opti.subject_to(sN == ca.DM([p["d"], np.pi, 0, 0]))
+
+
+def _finish(opti, t_start, build_only_t):
+    opti.solver("ipopt", {"expand": True, "print_time": False}, IPOPT)
+    t0 = time.perf_counter()
+    sol = opti.solve()
+    first = time.perf_counter() - t_start
+    t1 = time.perf_counter()
+    sol = opti.solve()  # the solver is built; this times the solve alone, from the same guess
+    solve = time.perf_counter() - t1
+    st = sol.stats()
+    return {"cost": float(sol.value(opti.f)), "iterations": int(st["iter_count"]),
+            "status": st["return_status"], "solve_time": solve, "first_solution": first,
+            "variables": int(opti.nx), "constraints": int(opti.ng), "sol": sol}
+
+
+def hermite_simpson(N: int, p=KELLY) -> dict:
+    """Kelly's Hermite–Simpson (separated) transcription in Opti: states and u at knots and midpoints."""
+    t_start = time.perf_counter()
+    opti = ca.Opti()
+    h = p["T"] / N
+    S = opti.variable(4, N + 1)
+    Sm = opti.variable(4, N)
+    U = opti.variable(1, N + 1)
+    Um = opti.variable(1, N)
+    J = 0
+    for k in range(N):
+        fk, fk1 = cart_pole_ode(S[:, k], U[k], p["m1"], p["m2"], p["l"], p["g"]), \
+            cart_pole_ode(S[:, k + 1], U[k + 1], p["m1"], p["m2"], p["l"], p["g"])
+        fm = cart_pole_ode(Sm[:, k], Um[k], p["m1"], p["m2"], p["l"], p["g"])
+        opti.subject_to(Sm[:, k] == (S[:, k] + S[:, k + 1]) / 2 + h / 8 * (fk - fk1))
+        opti.subject_to(S[:, k + 1] == S[:, k] + h / 6 * (fk + 4 * fm + fk1))
+        J += h / 6 * (U[k]**2 + 4 * Um[k]**2 + U[k + 1]**2)
+    opti.minimize(J)
+    opti.subject_to(opti.bounded(-p["umax"], ca.vec(U), p["umax"]))
+    opti.subject_to(opti.bounded(-p["umax"], ca.vec(Um), p["umax"]))
+    opti.subject_to(opti.bounded(-p["xmax"], S[0, :], p["xmax"]))
+    _boundary(opti, S[:, 0], S[:, N], p)
+    s = np.linspace(0, 1, N + 1)
+    opti.set_initial(S, np.vstack([p["d"] * s, np.pi * s, 0 * s, 0 * s]))
+    sm = (s[:-1] + s[1:]) / 2
+    opti.set_initial(Sm, np.vstack([p["d"] * sm, np.pi * sm, 0 * sm, 0 * sm]))
+    return _finish(opti, t_start, None)
+
+
+def legendre_collocation(N: int, degree: int = 3, controls: str = "constant", p=KELLY) -> dict:
+    """Direct collocation at Gauss–Legendre points (CasADi's ``direct_collocation`` scheme).
+
+    ``controls='constant'``: u constant on each interval (CasADi's example; the benchmark).
+    ``controls='collocated'``: u a free value at every collocation point, cost by the Gauss
+    quadrature; then the cost converges at high order and serves as the continuous limit.
+    """
+    t_start = time.perf_counter()
+    tau = np.append(0, ca.collocation_points(degree, "legendre"))
+    C = np.zeros((degree + 1, degree + 1))
+    D = np.zeros(degree + 1)
+    B = np.zeros(degree + 1)
+    for j in range(degree + 1):
+        coeff = np.poly1d([1.0])
+        for r in range(degree + 1):
+            if r != j:
+                coeff *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = coeff(1.0)
+        dcoeff = np.polyder(coeff)
+        for r in range(degree + 1):
+            C[j, r] = dcoeff(tau[r])
+        B[j] = np.polyint(coeff)(1.0)
+    opti = ca.Opti()
+    h = p["T"] / N
+    S = opti.variable(4, N + 1)
+    Sc = opti.variable(4, N * degree)
+    U = opti.variable(1, N if controls == "constant" else N * degree)
+    J = 0
+    for k in range(N):
+        pts = [S[:, k]] + [Sc[:, k * degree + j] for j in range(degree)]
+        for j in range(1, degree + 1):
+            xp = sum(C[r, j] * pts[r] for r in range(degree + 1))
+            uj = U[k] if controls == "constant" else U[k * degree + j - 1]
+            opti.subject_to(h * cart_pole_ode(pts[j], uj, p["m1"], p["m2"], p["l"], p["g"]) == xp)
+            J += B[j] * uj**2 * h
+        opti.subject_to(S[:, k + 1] == sum(D[r] * pts[r] for r in range(degree + 1)))
+    opti.minimize(J)
+    opti.subject_to(opti.bounded(-p["umax"], ca.vec(U), p["umax"]))
+    opti.subject_to(opti.bounded(-p["xmax"], S[0, :], p["xmax"]))
+    _boundary(opti, S[:, 0], S[:, N], p)
+    s = np.linspace(0, 1, N + 1)
+    opti.set_initial(S, np.vstack([p["d"] * s, np.pi * s, 0 * s, 0 * s]))
+    sc = np.concatenate([(k + tau[1:]) / N for k in range(N)])
+    opti.set_initial(Sc, np.vstack([p["d"] * sc, np.pi * sc, 0 * sc, 0 * sc]))
+    return _finish(opti, t_start, None)
+
+
+def dmech_dmoc(N: int, codegen: bool = False, p=KELLY) -> dict:
+    """dmech: model -> derive.euler_lagrange -> TrajectoryProblem -> Ipopt (timed from the model)."""
+    import derive
+    import solvers
+
+    t_start = time.perf_counter()
+    ex = derive.models.cart_pole()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    (u,) = eqs.inputs["u"]
+    x = ex.model.q[0]
+    ocp = solvers.TrajectoryProblem(
+        eqs, N=N, T=p["T"], running_cost=u**2, initial={"q": [0, 0], "v": [0, 0]},
+        final={"q": [p["d"], np.pi], "v": [0, 0]}, bounds={u: (-p["umax"], p["umax"]), x: (-p["xmax"], p["xmax"])},
+        ipopt_options=IPOPT, codegen=codegen)
+    values = {s: p[str(s)] for s in ex.model.params}
+    sol = ocp.solve(values)
+    first = time.perf_counter() - t_start
+    sol = ocp.solve(values)
+    return {"cost": sol.cost, "iterations": sol.iterations, "status": sol.status, "solve_time": sol.solve_time,
+            "first_solution": first, "variables": ocp.n_variables, "constraints": ocp.n_constraints,
+            "build_time": ocp.build_time}
+
+
+def _best(fn, N, repeats=3, **kw):
+    """Median solve time over ``repeats`` runs (each builds afresh); first-solution time of the first."""
+    runs = [fn(N, **kw) for _ in range(repeats)]
+    out = dict(runs[0])
+    out["solve_time"] = float(np.median([r["solve_time"] for r in runs]))
+    out["first_solution"] = float(np.median([r["first_solution"] for r in runs]))
+    return out
+
+
+def main(argv=None) -> int:
+    import os
+
+    argv = sys.argv[1:] if argv is None else argv
+    with_codegen = "--codegen" in argv
+    only_codegen = "--only-codegen" in argv
+    print(f"cart-pole swing-up (Kelly 2017), Ipopt {IPOPT}, MUMPS; {os.cpu_count()} cores, "
+          f"{platform.processor() or platform.machine()}, CasADi {ca.__version__}, {time.strftime('%Y-%m-%d')}")
+    print(f"{'N':>5} {'method':<24} {'vars':>6} {'iter':>5} {'cost':>14} {'solve [s]':>10} "
+          f"{'first [s]':>10} {'solve/HS':>9} {'first/HS':>9}")
+    for N in () if only_codegen else (50, 100, 200):
+        rows = {"dmech DMOC (SX)": _best(dmech_dmoc, N),
+                "Opti Hermite-Simpson": _best(hermite_simpson, N),
+                "Opti Legendre-3 colloc.": _best(legendre_collocation, N)}
+        hs = rows["Opti Hermite-Simpson"]
+        for name, r in rows.items():
+            print(f"{N:>5} {name:<24} {r['variables']:>6} {r['iterations']:>5} {r['cost']:>14.8f} "
+                  f"{r['solve_time']:>10.4f} {r['first_solution']:>10.3f} {r['solve_time'] / hs['solve_time']:>9.2f} "
+                  f"{r['first_solution'] / hs['first_solution']:>9.2f}")
+    if with_codegen or only_codegen:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            os.environ["DMECH_CACHE"] = tmp   # a cold cache: gcc time included
+            for N in (20, 50):
+                vm = _best(dmech_dmoc, N)
+                c = dmech_dmoc(N, codegen=True)
+                c_solve = float(np.median([dmech_dmoc(N, codegen=True)["solve_time"] for _ in range(3)]))
+                gain = vm["solve_time"] - c_solve
+                pays = f"pays off after ~{c['build_time'] / gain:.0f} solves" if gain > 0 else "never pays off"
+                print(f"{N:>5} compiled NLP (C, -O2): build {c['build_time']:.1f} s (cold cache), solve "
+                      f"{c_solve:.4f} s vs SX VM {vm['solve_time']:.4f} s (speed-up {vm['solve_time'] / c_solve:.2f}x); "
+                      f"{pays}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    raise SystemExit(main())

@@ -1,0 +1,158 @@
+"""Trajectory optimisation (DMOC with Ipopt): optimality, boundary conditions, convergence to a
+direct-collocation limit, transcriptions agreeing, free final time, nonholonomic parking, errors."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import derive
+import solvers
+from benchmarks.bench_optimal_control import KELLY, legendre_collocation
+from derive.models.optimal_control import steered_knife_edge
+
+
+@pytest.fixture(scope="module")
+def cart():
+    ex = derive.models.cart_pole()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    return ex, eqs
+
+
+def swing_up(eqs, ex, N, **kw):
+    (u,) = eqs.inputs["u"]
+    x = ex.model.q[0]
+    T = kw.pop("T", KELLY["T"])
+    args = dict(running_cost=u**2, initial={"q": [0, 0], "v": [0, 0]},
+                final={"q": [KELLY["d"], np.pi], "v": [0, 0]},
+                bounds={u: (-KELLY["umax"], KELLY["umax"]), x: (-KELLY["xmax"], KELLY["xmax"])}) | kw
+    return solvers.TrajectoryProblem(eqs, N=N, T=T, **args)
+
+
+def test_swing_up_is_optimal_and_satisfies_dynamics_and_boundary(cart):
+    ex, eqs = cart
+    sol = swing_up(eqs, ex, 100).solve(ex.params)
+    assert sol.success and sol.status == "Solve_Succeeded"
+    q, p, u = sol["q"], sol["p"], sol["u"]
+    assert q.shape == (101, 2) and u.shape == (100, 1)
+    # configurations and (through the Legendre transforms) velocities at both ends
+    assert np.abs(q[0] - [0, 0]).max() <= 1e-8 and np.abs(q[-1] - [1, np.pi]).max() <= 1e-8
+    assert np.abs(p[0]).max() <= 1e-8 and np.abs(p[-1]).max() <= 1e-8
+    assert sol.trajectory.max_residual <= 1e-8 and sol.max_violation <= 1e-8
+    assert np.all(np.abs(u) <= 20 + 1e-8) and np.all(np.abs(q[:, 0]) <= 2 + 1e-8)
+    # an independent replay: the Newton stepper driven by the optimal inputs retraces the optimum
+    sim = solvers.compile(eqs, backend="vm")
+    replay = sim.run(q0=[0, 0], v0=[0, 0], h=sol.trajectory.h, steps=100, params=ex.params, u=u)
+    assert np.abs(replay["q"] - q).max() <= 1e-7
+    # the cost is the discrete integral of u^2
+    assert sol.cost == pytest.approx(sol.trajectory.h * float(np.sum(u**2)), rel=1e-12)
+
+
+def test_cost_converges_at_order_two_to_collocation_limit(cart):
+    """As N doubles 50 -> 1600, |J_N - J*| falls 4x; J* from Legendre collocation (CasADi Opti)
+    of Kelly's closed-form continuous dynamics, with collocated controls (high order)."""
+    ex, eqs = cart
+    ref = legendre_collocation(100, controls="collocated")
+    coarse = legendre_collocation(50, controls="collocated")
+    J_star = ref["cost"]
+    assert abs(coarse["cost"] - J_star) < 1e-5      # the limit itself is converged
+    Ns = [50, 100, 200, 400, 800, 1600]
+    errors = []
+    for N in Ns:
+        sol = swing_up(eqs, ex, N).solve(ex.params)
+        assert sol.success
+        errors.append(abs(sol.cost - J_star))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 1.9) & (orders < 2.1)), (errors, orders)
+    assert errors[-1] < 1e-3
+
+
+def test_generic_transcription_agrees_with_position_only(cart):
+    ex, eqs = cart
+    a = swing_up(eqs, ex, 40, transcription="dmoc")
+    b = swing_up(eqs, ex, 40, transcription="generic")
+    assert a.transcription == "dmoc" and b.transcription == "generic"
+    assert b.n_variables > a.n_variables
+    sa, sb = a.solve(ex.params), b.solve(ex.params)
+    assert sa.cost == pytest.approx(sb.cost, rel=1e-10)
+    assert np.abs(sa["q"] - sb["q"]).max() <= 1e-7 and np.abs(sa["u"] - sb["u"]).max() <= 1e-6
+    assert sb.trajectory.max_residual <= 1e-8
+
+
+def test_infeasible_problem_raises_clear_error(cart):
+    ex, eqs = cart
+    (u,) = eqs.inputs["u"]
+    ocp = swing_up(eqs, ex, 50, bounds={u: (-0.1, 0.1)})
+    with pytest.raises(solvers.OptimizationError) as info:
+        ocp.solve(ex.params)
+    err = info.value
+    assert err.status != "Solve_Succeeded" and err.status in str(err)
+    assert "largest constraint violation" in str(err) and err.max_violation > 1e-3
+    assert not err.solution.success
+
+
+def test_free_final_time_is_stationary(cart):
+    """min T + 0.02 int u^2 with T free: fixed-T solves on either side cost more."""
+    ex, eqs = cart
+    (u,) = eqs.inputs["u"]
+    cost = 1 + sp.Rational(1, 50) * u**2
+    free = swing_up(eqs, ex, 60, T=(0.5, 5.0), running_cost=cost).solve(ex.params)
+    assert free.success and 0.6 < free.T < 4.9
+    assert free.trajectory.h == pytest.approx(free.T / 60)
+    for dT, sign in ((0.0, 0), (0.05, 1), (-0.05, 1)):
+        fixed = swing_up(eqs, ex, 60, T=free.T + dT, running_cost=cost).solve(ex.params, guess=free)
+        if sign == 0:
+            assert fixed.cost == pytest.approx(free.cost, rel=1e-8)
+        else:
+            assert fixed.cost > free.cost + 1e-6
+
+
+def test_nonholonomic_parking():
+    """Sideways parking of a steered knife edge (discrete Lagrange–d'Alembert, midpoint)."""
+    ex = steered_knife_edge()
+    eqs = derive.lagrange_dalembert(ex.model, "midpoint", discrete_constraint="midpoint")
+    F, tau = eqs.inputs["u"]
+    N = 80
+    ocp = solvers.TrajectoryProblem(eqs, N=N, T=4.0, running_cost=F**2 + tau**2,
+                                    initial={"q": [0, 0, 0], "v": [0, 0, 0]},
+                                    final={"q": [0, 1, 0], "v": [0, 0, 0]}, bounds={F: (-5, 5), tau: (-2, 2)})
+    s = 2 * np.pi * np.arange(N) / N
+    sol = ocp.solve(ex.params, guess="simulate", u=np.c_[0.3 * np.sin(s), 0.2 * np.cos(s)])
+    assert sol.success and sol.transcription == "dmoc"
+    q = sol["q"]
+    assert np.abs(q[-1] - [0, 1, 0]).max() <= 1e-8
+    assert np.abs(sol.trajectory.invariants["nonholonomic_violation"]).max() <= 1e-8
+    assert sol.trajectory.max_residual <= 1e-8
+    assert np.abs(q[:, 2]).max() > 0.5     # it must turn to move sideways
+    sim = solvers.compile(eqs, backend="vm")
+    replay = sim.run(q0=[0, 0, 0], v0=[0, 0, 0], h=sol.trajectory.h, steps=N, params=ex.params, u=sol["u"])
+    assert np.abs(replay["q"] - q).max() <= 1e-7
+
+
+def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
+    monkeypatch.setenv("DMECH_CACHE", str(tmp_path))
+    ex, eqs = cart
+    a = swing_up(eqs, ex, 10).solve(ex.params)
+    ocp = swing_up(eqs, ex, 10, codegen=True)
+    assert ocp.library is not None and ocp.library.path.exists()
+    b = ocp.solve(ex.params)
+    assert b.trajectory.backend == "ipopt+c"
+    assert b.cost == pytest.approx(a.cost, rel=1e-12) and np.abs(a["u"] - b["u"]).max() <= 1e-9
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(N=0), "positive integer"),
+    (dict(T=-1.0), "positive final time"),
+    (dict(initial={"q": [0, 0, 0]}), "has 3 entries, expected 2"),
+    (dict(final={"qq": [0, 0]}), "unknown blocks"),
+    (dict(bounds={sp.Symbol("zz"): (0, 1)}), "unknown symbols"),
+    (dict(bounds={sp.Symbol("u", real=True): (1, 0)}), "empty"),
+    (dict(running_cost=sp.Symbol("w") ** 2), "running_cost uses symbols"),
+    (dict(transcription="shooting"), "transcription must be"),
+])
+def test_bad_input_gives_clear_error(cart, change, match):
+    ex, eqs = cart
+    kw = dict(change)
+    N = kw.pop("N", 10)
+    with pytest.raises(ValueError, match=match):
+        swing_up(eqs, ex, N, **kw)
