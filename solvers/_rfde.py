@@ -1,0 +1,600 @@
+"""Mild solutions of linear RFDEs: Gauss collocation on a mesh aligned with the delays, in C.
+
+Method of steps with a uniform step h that divides every point delay r_j = m_j h, every kernel
+width and every jump of the history and the forcing. Then every breaking point (a jump shifted
+by sums of delays) is a mesh point and the solution is smooth inside every step. Each step is
+s-stage Gauss--Legendre collocation (order 2s at mesh points, s + 1 for the continuous
+collocation polynomial, which is the dense output used for delayed values):
+
+    K_i = A0 Y_i + sum_j A_j Y_{k - m_j, i} + sum_d W_{d,i} coef_{k-d} + H_{k,i} + f(t_k + c_i h),
+    Y_i = x_k + h sum_l a_il K_l,    x_{k+1} = x_k + h sum_l b_l K_l,
+
+where on a mesh aligned with r_j the delayed stage values are exactly the stage values
+Y_{k - m_j} of an earlier step, coef_j = (x_j, K_j) describes the collocation polynomial of step
+j, W_d are the kernel's quadrature weights against it (exact at the kernel's own jumps), and
+H_k is the history's contribution (only for t < r), integrated piece by piece.
+
+The step, its preparation and the kernel weights are CasADi Functions translated from the
+model's sympy (``Translator``), generated to C with a driver that loops over the steps
+(``build_library``); one library per model and stage count, whatever h and the parameters.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from derive._model import ModelError
+from derive._rfde import History, LinearRFDE, _integrability_problem, _split, breakpoints
+
+from ._codegen import build_library
+from ._translate import Translator
+
+__all__ = ["RFDESolver", "RFDESolution", "FundamentalMatrix", "compile_rfde", "solve_rfde",
+           "fundamental_matrix", "collocation", "RFDEError"]
+
+_D = ctypes.POINTER(ctypes.c_double)
+_L = ctypes.POINTER(ctypes.c_longlong)
+
+
+class RFDEError(RuntimeError):
+    """The compiled loop failed (non-finite values)."""
+
+
+# -- collocation data ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Collocation:
+    """s-stage Gauss--Legendre collocation: nodes c, matrix A, weights b, dense-output polynomials.
+
+    ``beta[l]`` is int_0^sigma l_l (Lagrange basis on c), so the collocation polynomial on a step
+    is u(t_k + sigma h) = x_k + h sum_l beta_l(sigma) K_l.
+    """
+
+    s: int
+    c: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    beta: tuple
+
+    def dense(self, sigma: np.ndarray) -> np.ndarray:
+        """beta_l(sigma) for every sigma, shape (len(sigma), s)."""
+        return np.stack([p(sigma) for p in self.beta], axis=-1)
+
+
+def collocation(s: int) -> Collocation:
+    """Gauss--Legendre collocation with s stages (order 2s at the nodes, s+1 in between)."""
+    if s not in (2, 3, 4):
+        raise ValueError(f"stages must be 2, 3 or 4 (orders 4, 6, 8 at mesh points), got {s!r}")
+    z, _ = np.polynomial.legendre.leggauss(s)
+    c = (z + 1) / 2
+    beta = []
+    for m in range(s):
+        others = np.delete(c, m)
+        P = np.polynomial.Polynomial.fromroots(others) / np.prod(c[m] - others)
+        beta.append(P.integ(lbnd=0))
+    A = np.array([[beta[m](ci) for m in range(s)] for ci in c])
+    b = np.array([beta[m](1.0) for m in range(s)])
+    return Collocation(s, c, A, b, tuple(beta))
+
+
+# -- binding parameter values -----------------------------------------------------------------------
+def _bind(model: LinearRFDE, params: Mapping | None) -> tuple[dict, np.ndarray]:
+    by_name = {str(k): v for k, v in dict(params or {}).items()}
+    names = [str(p) for p in model.params]
+    missing = [n for n in names if n not in by_name]
+    unknown = [n for n in by_name if n not in names]
+    problems = []
+    if missing:
+        problems.append(f"missing values for parameters {missing}")
+    if unknown:
+        problems.append(f"unknown parameters {unknown} (the model's are {names})")
+    if not problems:
+        vec = np.array([float(by_name[n]) for n in names], dtype=float)
+        bad = [n for n, x in zip(names, vec) if not math.isfinite(x)]
+        if bad:
+            problems.append(f"non-finite values for {bad}")
+    if problems:
+        raise ModelError(f"params for {model.name!r}", problems)
+    # floats become the rationals of their shortest repr (0.1 -> 1/10): exact alignment checks, and
+    # much faster than nsimplify
+    values = {p: sp.Rational(repr(float(by_name[str(p)]))) if isinstance(by_name[str(p)], (float, np.floating))
+              else sp.sympify(by_name[str(p)]) for p in model.params}
+    for what, r in [*[(f"delay r_{j + 1}", r) for j, (r, _) in enumerate(model.delays)],
+                    *[(f"kernel width w_{k + 1}", w) for k, (_, _, w) in enumerate(model.distributed)]]:
+        v = r.subs(values)
+        if not (v.is_number and v > 0):
+            problems.append(f"{what} = {r} evaluates to {v}; it must be positive")
+    for k, (B, th, w) in enumerate(model.distributed):  # kernels with parameters: integrable at these values?
+        if B.free_symbols - {th} and not problems:
+            for b in B.subs(values):
+                msg = _integrability_problem(b, th, w.subs(values))
+                if msg:
+                    problems.append(f"distributed[{k}] kernel entry {b} {msg}")
+    if problems:
+        raise ModelError(f"params for {model.name!r}", problems)
+    return values, vec
+
+
+def _num(M: sp.Matrix, values: Mapping) -> np.ndarray:
+    return np.array(M.subs(values).evalf(), dtype=float)
+
+
+# -- mesh aligned with the delays -------------------------------------------------------------------
+def _commensurate(quantities: dict[str, sp.Expr], h: float) -> list[str]:
+    """Problems: quantities (name -> positive number) that are not integer multiples of h."""
+    bad = []
+    for name, q in quantities.items():
+        m = float(q) / h
+        if abs(m - round(m)) > 1e-9 * max(1.0, m) or round(m) < 1:
+            bad.append(f"{name} = {q}")
+    return bad
+
+
+def _suggest_h(quantities: dict[str, sp.Expr]) -> str:
+    fr = []
+    for q in quantities.values():
+        q = sp.nsimplify(q, rational=True) if q.is_Float else q
+        if not q.is_Rational:
+            return (f"{q} is irrational relative to the others; the delays must be commensurate: "
+                    "approximate them by rationals")
+        fr.append(Fraction(int(q.p), int(q.q)))
+    g = fr[0]
+    for f in fr[1:]:
+        g = Fraction(math.gcd(g.numerator * f.denominator, f.numerator * g.denominator), g.denominator * f.denominator)
+    return f"use h = {g}/N for a positive integer N"
+
+
+# -- the compiled solver ----------------------------------------------------------------------------
+class RFDESolver:
+    """A linear RFDE compiled to C: collocation step, kernel weights and the step loop.
+
+    Build with :func:`compile_rfde`. ``solve`` gives the mild solution for a history in M^p,
+    ``fundamental_matrix`` the solution X with X(0) = I, X = 0 on [-r, 0).
+    """
+
+    def __init__(self, model: LinearRFDE, stages: int = 3, quad: int | None = None):
+        if not isinstance(model, LinearRFDE):
+            raise TypeError(f"compile_rfde expects a derive.LinearRFDE, got {type(model).__name__}")
+        self.model, self.stages = model, stages
+        self.tab = collocation(stages)
+        self.quad = quad or stages + 4
+        n, s, J = model.n, stages, len(model.delays)
+        self._sizes = (n, s, J)
+        funcs = self._functions()
+        name = f"{model.name}_rfde{s}"
+        self.library = build_library(funcs, name, extra_sources={f"{name}_run.c": _driver(name, n, s, J)},
+                                     manifest={"scheme": f"Gauss collocation, {s} stages, for linear RFDEs",
+                                               "reference": "DESIGN.md section 1.5"})
+        self._name = name
+        f = getattr(self.library.cdll, f"{name}_run")
+        f.restype = ctypes.c_longlong
+        f.argtypes = [ctypes.c_longlong, ctypes.c_longlong, _L, ctypes.c_longlong, _D, _D, _D,
+                      ctypes.c_double, ctypes.c_double, _D, _D, _D]
+        self._run = f
+        self._memo: dict = {}
+
+    def __repr__(self) -> str:
+        return f"RFDESolver({self.model.name!r}, stages={self.stages}, library={self.library.path})"
+
+    # CasADi Functions: prep(p, h) -> (G, Minv); wts(p, h, d) -> W_d; step(...) -> (x_next, K, Y)
+    def _functions(self) -> list[ca.Function]:
+        m, tab = self.model, self.tab
+        n, s, J = self._sizes
+        sn, cn = s * n, (s + 1) * n
+        p = ca.SX.sym("p", len(m.params))
+        h, d, t = ca.SX.sym("h"), ca.SX.sym("d"), ca.SX.sym("t")
+        env = {sym: p[i] for i, sym in enumerate(m.params)}
+        T = Translator(env)
+
+        def mat(M: sp.Matrix) -> ca.SX:
+            return ca.reshape(T(list(M.T)), M.rows, M.cols)  # sympy is row-major, SX reshape column-major
+
+        A0 = mat(m.A0)
+        Aj = [mat(A) for _, A in m.delays]
+        # kernel weights W_d (sn x cn): sum over the kernel's smooth pieces, Gauss quadrature in sigma
+        zq, wq = np.polynomial.legendre.leggauss(self.quad)
+        zq, wq = (zq + 1) / 2, wq / 2
+        W = ca.SX.zeros(sn, cn)
+        for B, th, w in m.distributed:
+            pieces = _split(B, th, -w, sp.S.Zero) if w.is_number else [(-w, sp.S.Zero, B)]
+            for a, b_, Bp in pieces:
+                thv = ca.SX.sym("theta")
+                Bf = ca.Function("B", [thv, p], [ca.reshape(Translator(env | {th: thv})(list(Bp.T)), n, n)])
+                ta, tb = T([a])[0], T([b_])[0]
+                for i in range(s):
+                    lo = ca.fmax(0, tab.c[i] + d + ta / h)
+                    hi = ca.fmin(1, tab.c[i] + d + tb / h)
+                    L = ca.fmax(0, hi - lo)
+                    for q in range(self.quad):
+                        sig = lo + L * zq[q]
+                        # if_else: a kernel evaluated outside its piece (empty range) must not leak NaN
+                        Bq = ca.if_else(L > 0, Bf((sig - tab.c[i] - d) * h, p) * (wq[q] * L * h), 0)
+                        W[i * n:(i + 1) * n, 0:n] += Bq
+                        for l in range(s):
+                            bl = tab.beta[l]
+                            beta_val = sum(float(cf) * sig**e for e, cf in enumerate(bl.coef))
+                            W[i * n:(i + 1) * n, (l + 1) * n:(l + 2) * n] += Bq * (h * beta_val)
+        wts = ca.Function(f"{self._nm()}_wts", [p, h, d], [ca.densify(W)], ["p", "h", "d"], ["W"])
+        W0 = wts(p, h, 0)
+        Mmat = ca.SX.eye(sn) - h * ca.kron(ca.SX(tab.A), A0) - W0[:, n:]
+        Minv = ca.solve(Mmat, ca.SX.eye(sn))
+        G = Minv @ (ca.kron(ca.SX.ones(s, 1), A0) + W0[:, :n])
+        prep = ca.Function(f"{self._nm()}_prep", [p, h], [ca.densify(G), ca.densify(Minv)], ["p", "h"], ["G", "Minv"])
+        # the step
+        x = ca.SX.sym("x", n)
+        Yd = [ca.SX.sym(f"Y{j + 1}", sn) for j in range(J)]
+        S, H, fs = ca.SX.sym("S", sn), ca.SX.sym("H", sn), ca.SX.sym("fs")
+        Gs, Ms = ca.SX.sym("G", sn, n), ca.SX.sym("Minv", sn, sn)
+        Tt = Translator(env | {m.t: t})
+        fvec = []
+        for i in range(s):
+            Tt.memo.clear()
+            Tt.env[m.t] = t + tab.c[i] * h
+            fvec.append(Tt(list(m.forcing)))
+        rest = S + H + fs * ca.vertcat(*fvec)
+        for j in range(J):
+            rest += ca.kron(ca.SX.eye(s), Aj[j]) @ Yd[j]
+        K = Gs @ x + Ms @ rest
+        xn = x + h * ca.kron(ca.SX(tab.b.reshape(1, -1)), ca.SX.eye(n)) @ K
+        Y = ca.repmat(x, s, 1) + h * ca.kron(ca.SX(tab.A), ca.SX.eye(n)) @ K
+        ins = [x, t, *Yd, S, H, Ms, Gs, p, h, fs]  # outputs densified: the C driver reads dense blocks
+        names = ["x", "t", *[f"Y{j + 1}" for j in range(J)], "S", "H", "Minv", "G", "p", "h", "fs"]
+        step = ca.Function(f"{self._nm()}_step", ins, [ca.densify(v) for v in (xn, K, Y)], names, ["x_next", "K", "Y"])
+        self.step_function, self.weights_function, self.prepare_function = step, wts, prep
+        return [prep, wts, step]
+
+    def _nm(self) -> str:
+        return f"{self.model.name}_rfde{self.stages}"
+
+    # -- mesh and history ----------------------------------------------------------------------
+    def mesh(self, history: History, h: float, values: Mapping) -> dict:
+        """Delay step counts m_j, kernel widths in steps, and M = r / h; checks the alignment."""
+        m = self.model
+        q: dict[str, sp.Expr] = {}
+        for j, (r, _) in enumerate(m.delays):
+            q[f"delay r_{j + 1}"] = r.subs(values)
+        for k, (B, th, w) in enumerate(m.distributed):
+            wv = w.subs(values)
+            q[f"kernel width w_{k + 1}"] = wv
+            for c in {pt for e in B.subs(values) for pt in breakpoints(e, th) if pt.is_number and -wv < pt < 0}:
+                q[f"kernel jump at theta = {c}"] = -c
+        r = max(q[k] for k in q if k.startswith(("delay", "kernel width")))
+        for c in history.breakpoints():
+            if c.is_number and -r < c < 0:
+                q[f"history jump at theta = {c}"] = -c
+        for c in {pt for e in m.forcing.subs(values) for pt in breakpoints(e, m.t) if pt.is_number and pt > 0}:
+            q[f"forcing jump at t = {c}"] = c
+        bad = _commensurate(q, h)
+        if bad:
+            raise ModelError(f"mesh for {m.name!r} with h = {h}", [
+                f"h must divide every delay, kernel width and jump so that all breaking points are mesh "
+                f"points; not a multiple of h: {', '.join(bad)}. {_suggest_h(q)}"])
+        mdel = [int(round(float(q[f"delay r_{j + 1}"]) / h)) for j in range(len(m.delays))]
+        mB = max([int(round(float(q[f"kernel width w_{k + 1}"]) / h)) for k in range(len(m.distributed))], default=0)
+        return {"mdel": mdel, "mB": mB, "M": max(mdel + [mB]), "r": float(r)}
+
+    def history_term(self, history: History, h: float, M: int, values: Mapping, segs=None) -> np.ndarray:
+        """H_{k,i} (M, s, n): what the history contributes at the stage times (k + c_i) h < r."""
+        m, tab, n = self.model, self.tab, self.model.n
+        tau = ((np.arange(M)[:, None] + tab.c[None, :]) * h).reshape(-1)  # (M s,)
+        H = np.zeros((tau.size, n))
+        segs = segs or _history_functions(history, values, m.r(values), n)
+
+        def phi(arg):  # arg: any shape, all in [-r, 0)
+            out = np.zeros(arg.shape + (n,))
+            for a, b, f in segs:
+                sel = (arg >= a) & (arg < b)
+                if sel.any():
+                    out[sel] = f(arg[sel])
+            return out
+
+        for r_j, A in m.delays:
+            rj = float(r_j.subs(values))
+            sel = tau < rj
+            H[sel] += phi(tau[sel] - rj) @ _num(A, values).T
+        zq, wq = np.polynomial.legendre.leggauss(2 * self.quad)
+        for B, th, w in m.distributed:
+            wv = float(w.subs(values))
+            for ka, kb, Bp in _split(B.subs(values), th, -sp.sympify(w).subs(values), sp.S.Zero):
+                Bf = _mat_fn(Bp, th, n)
+                for a, b, _ in segs:  # s = tau + theta in [a, b): theta in [a - tau, b - tau)
+                    lo = np.maximum(max(float(ka), -wv), a - tau)
+                    hi = np.minimum(min(float(kb), 0.0), np.minimum(b - tau, -tau))
+                    L = hi - lo
+                    sel = L > 0
+                    if not sel.any():
+                        continue
+                    thq = lo[sel, None] + L[sel, None] * (zq[None, :] + 1) / 2  # (rows, q), inside both pieces
+                    vals = np.einsum("tqij,tqj->tqi", Bf(thq), phi(tau[sel, None] + thq))
+                    H[sel] += np.einsum("tqi,q->ti", vals, wq) * (L[sel] / 2)[:, None]
+        return H.reshape(M, tab.s, n)
+
+    # -- running -------------------------------------------------------------------------------
+    def _check_h(self, h, T):
+        problems = []
+        if not (isinstance(h, (int, float, np.floating)) and math.isfinite(h) and h > 0):
+            problems.append(f"h must be a positive finite number, got {h!r}")
+        if not (isinstance(T, (int, float, np.floating, sp.Rational)) and float(T) > 0):
+            problems.append(f"T must be a positive number, got {T!r}")
+        if problems:
+            raise ModelError("solve_rfde", problems)
+        return float(h), int(math.ceil(float(T) / float(h) - 1e-9))
+
+    def _loop(self, x0, H, mesh, p, h, N, fs) -> tuple[np.ndarray, np.ndarray]:
+        n, s, _ = self._sizes
+        M = mesh["M"]
+        X = np.empty((N + 1, n))
+        Y = np.zeros((M + N, s * n))
+        C = np.zeros((M + N, (s + 1) * n))
+        Hc = np.ascontiguousarray(H.reshape(-1) if H.size else np.zeros(1))
+        md = np.array(mesh["mdel"] + [0], dtype=np.longlong)
+        pc = np.ascontiguousarray(p if p.size else np.zeros(1))
+        x0c = np.ascontiguousarray(x0, dtype=float)
+        fail = self._run(N, M, md.ctypes.data_as(_L), mesh["mB"], x0c.ctypes.data_as(_D), Hc.ctypes.data_as(_D),
+                         pc.ctypes.data_as(_D), h, fs, X.ctypes.data_as(_D), Y.ctypes.data_as(_D),
+                         C.ctypes.data_as(_D))
+        if fail == -2:
+            raise MemoryError("the compiled RFDE loop could not allocate its work arrays")
+        if fail >= 0:
+            raise RFDEError(f"{self.model.name}: non-finite values at step {fail} (t = {fail * h:.6g}); "
+                            "check the parameters, history and forcing")
+        return X, C[M:].reshape(N, s + 1, n)
+
+    def solve(self, history: History, T: float, h: float, params: Mapping | None = None, *,
+              forced: bool = True) -> "RFDESolution":
+        """The mild solution on [0, T] (T rounded up to a mesh point) for a history in M^p.
+
+        Parameters
+        ----------
+        history : derive.History
+            Value at 0 and L^p segment on [-r, 0).
+        T : float
+        h : float
+            Step; must divide every delay, kernel width and history/forcing jump.
+        params : dict
+            Values of every model parameter (keys Symbols or names).
+        forced : bool
+            False drops the forcing: x(t; phi, 0), the T(t) phi part of variation of constants.
+        """
+        self.model.check_history(history)
+        h, N = self._check_h(h, T)
+        values, p = _bind(self.model, params)
+        # repeated solves (benchmarks, sweeps over T) reuse the sympy work on the same history
+        key = (id(history), h, tuple(sorted((str(k), v) for k, v in values.items())))
+        if key not in self._memo or self._memo[key][0] is not history:
+            mesh = self.mesh(history, h, values)
+            segs = _history_functions(history, values, self.model.r(values), self.model.n)
+            self._memo[key] = (history, mesh, segs, self.history_term(history, h, mesh["M"], values, segs))
+            if len(self._memo) > 64:
+                self._memo.pop(next(iter(self._memo)))
+        _, mesh, segs, H = self._memo[key]
+        x0 = np.array(history.value0.subs(values).evalf(), dtype=float).reshape(-1)
+        X, C = self._loop(x0, H, mesh, p, h, N, 1.0 if forced else 0.0)
+        return RFDESolution(self, h, X, C, history, values, mesh, segs)
+
+    def fundamental_matrix(self, T: float, h: float, params: Mapping | None = None) -> "FundamentalMatrix":
+        """X(t) on [0, T]: columns solve x' = L x_t with history (e_i at 0, zero on [-r, 0))."""
+        n = self.model.n
+        h, N = self._check_h(h, T)
+        values, p = _bind(self.model, params)
+        th = sp.Symbol("theta")
+        zero = History(value0=sp.zeros(n, 1), segment=sp.zeros(n, 1), theta=th)
+        mesh = self.mesh(zero, h, values)
+        H = np.zeros((mesh["M"], self.stages, n))
+        cols = []
+        for i in range(n):
+            X, C = self._loop(np.eye(n)[i], H, mesh, p, h, N, 0.0)
+            cols.append(RFDESolution(self, h, X, C, History(value0=sp.eye(n)[:, i], segment=sp.zeros(n, 1), theta=th),
+                                     values, mesh))
+        return FundamentalMatrix(cols)
+
+
+def _history_functions(history: History, values: Mapping, r: sp.Expr, n: int) -> list:
+    """[(a, b, numpy function)] for the smooth pieces of the history's L^p part on [-r, 0)."""
+    return [(float(a), float(b), _vec_fn(e.subs(values), history.theta, n)) for a, b, e in history.pieces(r)]
+
+
+def _vec_fn(e: sp.Matrix, var, n):
+    f = sp.lambdify(var, list(e), "numpy")
+    return lambda x: np.stack([np.broadcast_to(np.asarray(v, dtype=float), x.shape) for v in f(x)], axis=-1)
+
+
+def _mat_fn(e: sp.Matrix, var, n):
+    f = sp.lambdify(var, list(e), "numpy")
+    return lambda x: np.stack([np.broadcast_to(np.asarray(v, dtype=float), x.shape) for v in f(x)],
+                              axis=-1).reshape(x.shape + (n, n))
+
+
+@dataclass
+class RFDESolution:
+    """A mild solution on the mesh t_k = k h, with the collocation polynomial as dense output.
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+        Mesh.
+    x : ndarray (N+1, n)
+        Values at the mesh points (order 2s).
+    coef : ndarray (N, s+1, n)
+        (x_k, K_k) for each step: u(t_k + sigma h) = x_k + h sum_l beta_l(sigma) K_kl.
+    """
+
+    solver: RFDESolver
+    h: float
+    x: np.ndarray
+    coef: np.ndarray
+    history: History
+    values: dict
+    mesh: dict
+    history_functions: list | None = field(default=None, repr=False)
+    t: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.t = np.arange(len(self.x)) * self.h
+        m = self.solver.model
+        self._hist = self.history_functions or _history_functions(self.history, self.values, m.r(self.values), m.n)
+        self._x0 = np.array(self.history.value0.subs(self.values).evalf(), dtype=float).reshape(-1)
+
+    @property
+    def T(self) -> float:
+        return float(self.t[-1])
+
+    def __call__(self, tt) -> np.ndarray:
+        """x at times tt (any shape; result shape tt.shape + (n,)): history for t < 0, phi(0) at 0."""
+        tt = np.asarray(tt, dtype=float)
+        flat = tt.reshape(-1)
+        n = self.x.shape[1]
+        out = np.zeros((flat.size, n))
+        if np.any(flat > self.T * (1 + 1e-12) + 1e-12):
+            raise ValueError(f"t = {flat.max()} is beyond the computed range [0, {self.T}]")
+        neg = flat < 0
+        for a, b, f in self._hist:
+            sel = neg & (flat >= a) & (flat < b)
+            if sel.any():
+                out[sel] = f(flat[sel])
+        pos = ~neg
+        if pos.any():
+            tp = flat[pos] / self.h
+            k = np.clip(np.floor(tp).astype(int), 0, len(self.coef) - 1)
+            sig = tp - k
+            beta = self.solver.tab.dense(sig)  # (m, s)
+            C = self.coef[k]
+            out[pos] = C[:, 0] + self.h * np.einsum("ml,mli->mi", beta, C[:, 1:])
+        return out.reshape(tt.shape + (n,))
+
+    def segment(self, t: float, theta: np.ndarray) -> np.ndarray:
+        """The history segment x_t(theta) = x(t + theta) at the given theta in [-r, 0)."""
+        return self(t + np.asarray(theta, dtype=float))
+
+
+@dataclass
+class FundamentalMatrix:
+    """X(t): X(0) = I, X = 0 on [-r, 0); ``X(tt)`` has shape tt.shape + (n, n)."""
+
+    columns: list
+
+    @property
+    def h(self) -> float:
+        return self.columns[0].h
+
+    @property
+    def T(self) -> float:
+        return self.columns[0].T
+
+    def __call__(self, tt) -> np.ndarray:
+        tt = np.asarray(tt, dtype=float)
+        out = np.stack([c(np.maximum(tt, 0.0)) for c in self.columns], axis=-1)  # column i = X e_i
+        return np.where((tt < 0)[..., None, None], 0.0, out)
+
+
+def _driver(name: str, n: int, s: int, J: int) -> str:
+    """The C loop: kernel weights once, then per step the convolution with the past and the step."""
+    ydel = "".join(f"    arg[{2 + j}] = Y + (M + k - mdel[{j}]) * SN;\n" for j in range(J))
+    return f"""/* dmech RFDE driver for {name} (generated; do not edit). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include "{name}.h"
+#define NN {n}
+#define SN {s * n}
+#define CN {(s + 1) * n}
+#define NJ {J}
+
+typedef int (*fun_t)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);
+typedef int (*work_t)(casadi_int*, casadi_int*, casadi_int*, casadi_int*);
+
+/* N steps of size h. Y and C hold M + N rows (stage values, (x_k, K_k)); the first M rows are the
+   zero past (the history enters through H, M*SN values for the steps with t < r). mdel: delay
+   steps; mB: kernel width in steps. Returns -1 on success, the failing step, or -2 (no memory). */
+long long {name}_run(long long N, long long M, const long long* mdel, long long mB, const double* x0,
+                     const double* H, const double* p, double h, double fs, double* X, double* Y, double* C) {{
+  casadi_int sa, sr, si, sw, a2, r2, i2, w2;
+  const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w;
+  double *W, G[SN * NN], Minv[SN * SN], S[SN], Z[SN], t, dd;
+  long long k, d, i, c, fail = -1;
+  sa = sr = si = sw = 0;
+  {name}_prep_work(&a2, &r2, &i2, &w2); sa = a2; sr = r2; si = i2; sw = w2;
+  {name}_wts_work(&a2, &r2, &i2, &w2); if (a2 > sa) sa = a2; if (r2 > sr) sr = r2; if (i2 > si) si = i2; if (w2 > sw) sw = w2;
+  {name}_step_work(&a2, &r2, &i2, &w2); if (a2 > sa) sa = a2; if (r2 > sr) sr = r2; if (i2 > si) si = i2; if (w2 > sw) sw = w2;
+  arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sa + 1));
+  res = (casadi_real**) malloc(sizeof(casadi_real*) * (sr + 1));
+  iw = (casadi_int*) malloc(sizeof(casadi_int) * (si + 1));
+  w = (casadi_real*) malloc(sizeof(casadi_real) * (sw + 1));
+  W = (double*) malloc(sizeof(double) * (mB + 1) * SN * CN);
+  if (!arg || !res || !iw || !w || !W) {{ free(arg); free(res); free(iw); free(w); free(W); return -2; }}
+  memset(Z, 0, sizeof(Z));
+  arg[0] = p; arg[1] = &h; res[0] = G; res[1] = Minv;
+  {name}_prep(arg, res, iw, w, 0);
+  for (d = 1; d <= mB; ++d) {{
+    dd = (double) d; arg[0] = p; arg[1] = &h; arg[2] = &dd; res[0] = W + d * SN * CN;
+    {name}_wts(arg, res, iw, w, 0);
+  }}
+  memcpy(X, x0, sizeof(double) * NN);
+  for (k = 0; k < N; ++k) {{
+    double* Ck = C + (M + k) * CN;
+    memset(S, 0, sizeof(S));
+    for (d = 1; d <= mB && d <= k; ++d) {{            /* past steps of the distributed delay */
+      const double* Wd = W + d * SN * CN; const double* cf = C + (M + k - d) * CN;
+      for (c = 0; c < CN; ++c) {{ double v = cf[c]; const double* col = Wd + c * SN;
+        for (i = 0; i < SN; ++i) S[i] += col[i] * v; }}
+    }}
+    t = (double) k * h;
+    arg[0] = X + k * NN; arg[1] = &t;
+{ydel}    arg[2 + NJ] = S; arg[3 + NJ] = (k < M) ? H + k * SN : Z; arg[4 + NJ] = Minv; arg[5 + NJ] = G;
+    arg[6 + NJ] = p; arg[7 + NJ] = &h; arg[8 + NJ] = &fs;
+    res[0] = X + (k + 1) * NN; res[1] = Ck + NN; res[2] = Y + (M + k) * SN;
+    memcpy(Ck, X + k * NN, sizeof(double) * NN);
+    if ({name}_step(arg, res, iw, w, 0)) {{ fail = k; break; }}
+    for (i = 0; i < NN; ++i) if (!isfinite(X[(k + 1) * NN + i])) break;
+    if (i < NN) {{ fail = k; break; }}
+  }}
+  free(arg); free(res); free(iw); free(w); free(W);
+  return fail;
+}}
+"""
+
+
+_CACHE: dict = {}
+
+
+def compile_rfde(model: LinearRFDE, stages: int = 3) -> RFDESolver:
+    """Compile ``model`` (C via CasADi, cached by content hash; reused for every h and params).
+
+    Parameters
+    ----------
+    model : derive.LinearRFDE
+    stages : int
+        Gauss--Legendre stages s: order 2s at mesh points, s + 1 for the dense output.
+    """
+    key = (id(model), stages)
+    if key not in _CACHE or _CACHE[key].model is not model:
+        _CACHE[key] = RFDESolver(model, stages)
+    return _CACHE[key]
+
+
+def solve_rfde(model: LinearRFDE, history: History, T: float, h: float, params: Mapping | None = None,
+               stages: int = 3, forced: bool = True) -> RFDESolution:
+    """Mild solution of ``model`` for ``history`` on [0, T]; see :meth:`RFDESolver.solve`.
+
+    Examples
+    --------
+    >>> import sympy as sp, derive, solvers
+    >>> a, th = sp.symbols("a theta")
+    >>> m = derive.LinearRFDE(A0=[[0]], delays=[(1, [[-a]])], params=[a], name="doc_nf")
+    >>> sol = solvers.solve_rfde(m, derive.History.continuous([1], th), T=2, h=0.125, params={a: 1})
+    >>> round(float(sol([1.5])[0, 0]), 12)   # exact on [1, 2]: 1 - t + (t - 1)^2 / 2 = -3/8
+    -0.375
+    """
+    return compile_rfde(model, stages).solve(history, T, h, params, forced=forced)
+
+
+def fundamental_matrix(model: LinearRFDE, T: float, h: float, params: Mapping | None = None,
+                       stages: int = 3) -> FundamentalMatrix:
+    """X(t) on [0, T]; see :meth:`RFDESolver.fundamental_matrix`."""
+    return compile_rfde(model, stages).fundamental_matrix(T, h, params)

@@ -1,0 +1,353 @@
+"""Characteristic roots and stability of linear RFDEs.
+
+Roots of det Delta(lambda) = 0, Delta(lambda) = lambda I - A0 - sum_j A_j e^{-lambda r_j}
+- int_{-w}^0 B(theta) e^{lambda theta} dtheta:
+
+* scalar, one point delay (x' = a x + b x(t - r)): lambda = a + W_k(b r e^{-a r}) / r for the
+  branches W_k of Lambert's W; the principal branch gives the rightmost root (for real a, b);
+* in general: eigenvalues of a pseudospectral (Chebyshev collocation) discretisation of the
+  generator of the solution semigroup (Breda, Maset & Vermiglio, SIAM J. Sci. Comput. 27, 2005),
+  each refined by Newton's method on det Delta (lambda <- lambda - 1 / tr(Delta^{-1} Delta')).
+
+Only finitely many roots lie right of any vertical line, so the rightmost ones decide stability:
+the zero solution is asymptotically stable iff every root has Re lambda < 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+import sympy as sp
+from scipy.optimize import brentq
+from scipy.special import lambertw
+
+from derive._model import ModelError
+from derive._rfde import LinearRFDE, _split
+
+from ._rfde import _bind
+
+__all__ = ["lambert_roots", "characteristic_roots", "Spectrum", "stability", "stability_chart",
+           "StabilityChart", "stability_boundary", "CharacteristicFunction"]
+
+
+def lambert_roots(a: float, b: float, r: float = 1.0, branches: Sequence[int] = range(-3, 4)) -> np.ndarray:
+    """Roots of lambda = a + b e^{-lambda r} (x' = a x(t) + b x(t - r)) on the given W branches.
+
+    lambda_k = a + W_k(b r e^{-a r}) / r. For real a, b the principal branch k = 0 gives the
+    rightmost root; at b r e^{-a r} = -1/e the branches 0 and -1 meet in a double real root.
+    """
+    if not r > 0:
+        raise ValueError(f"the delay r must be positive, got {r!r}")
+    z = b * r * np.exp(-a * r)
+    return np.array([a + _lambertw(z, k) / r for k in branches])
+
+
+def _lambertw(z: complex, k: int) -> complex:
+    """W_k(z); near the branch point -1/e (where scipy returns NaN for the float just below it)
+    branches 0 and -1 use the branch-point series W = -1 + p - p^2/3 + 11 p^3/72 - ..., with
+    p = +-sqrt(2 (e z + 1)) (Corless et al. 1996, eq. 4.22); |e z + 1| < 1e-6 makes it exact to
+    O(p^6) ~ 1e-17."""
+    u = np.e * complex(z) + 1
+    if k in (0, -1) and abs(u) < 1e-6 and abs(complex(z).imag) < 1e-300 + 1e-12:
+        p = np.sqrt(2 * u + 0j) * (1 if k == 0 else -1)
+        return -1 + p - p**2 / 3 + 11 * p**3 / 72 - 43 * p**4 / 540 + 769 * p**5 / 17280
+    return complex(lambertw(z, k))
+
+
+class CharacteristicFunction:
+    """Delta(lambda) and Delta'(lambda) of a model at fixed parameter values (complex numpy).
+
+    Distributed terms use Gauss--Legendre quadrature (``quad`` nodes per smooth kernel piece).
+    """
+
+    def __init__(self, model: LinearRFDE, params: Mapping | None = None, quad: int = 64):
+        op = _operator(model, quad)
+        self.model, self.n = model, model.n
+        self.A0, self.delays, self.theta, self.weights, self.Bq = op(params)
+        self.r = max([r for r, _ in self.delays] + [-float(self.theta.min()) if self.theta.size else 0.0])
+
+    def __call__(self, lam: complex) -> tuple[np.ndarray, np.ndarray]:
+        """(Delta(lambda), dDelta/dlambda)."""
+        n = self.n
+        D = lam * np.eye(n) - self.A0.astype(complex)
+        dD = np.eye(n, dtype=complex)
+        for r, A in self.delays:
+            e = np.exp(-lam * r)
+            D -= A * e
+            dD += r * A * e
+        if self.theta.size:
+            e = self.weights * np.exp(lam * self.theta)
+            D -= np.einsum("q,qij->ij", e, self.Bq)
+            dD -= np.einsum("q,qij->ij", e * self.theta, self.Bq)
+        return D, dD
+
+    def newton(self, lam0: complex, tol: float = 1e-13, maxiter: int = 60) -> tuple[complex, bool]:
+        """Refine a root of det Delta: lambda <- lambda - 1 / tr(Delta^{-1} Delta'). (root, converged)."""
+        lam = complex(lam0)
+        for _ in range(maxiter):
+            D, dD = self(lam)
+            try:
+                tr = np.trace(np.linalg.solve(D, dD))
+            except np.linalg.LinAlgError:
+                return lam, True  # Delta exactly singular: lam is a root
+            if tr == 0 or not np.isfinite(tr):
+                return lam, False
+            step = 1 / tr
+            lam -= step
+            if abs(step) <= tol * max(1.0, abs(lam)):
+                return lam, True
+        return lam, False
+
+    def generator_matrix(self, N: int) -> np.ndarray:
+        """Pseudospectral discretisation A_N (n(N+1) square) of the generator on [-r, 0]."""
+        n, r = self.n, self.r
+        j = np.arange(N + 1)
+        x = np.cos(np.pi * j / N)  # Chebyshev points on [-1, 1], x_0 = 1 (theta = 0)
+        theta = r * (x - 1) / 2
+        c = np.where((j == 0) | (j == N), 2.0, 1.0) * (-1.0) ** j
+        X = np.tile(x, (N + 1, 1)).T
+        dX = X - X.T
+        Dm = np.outer(c, 1 / c) / (dX + np.eye(N + 1))
+        Dm -= np.diag(Dm.sum(axis=1))
+        Dm *= 2 / r
+        A = np.zeros((n * (N + 1), n * (N + 1)))
+        A[n:, :] = np.kron(Dm[1:, :], np.eye(n))
+        row = np.kron(np.eye(N + 1)[0], self.A0)
+        bw = (-1.0) ** j * np.where((j == 0) | (j == N), 0.5, 1.0)
+
+        def lagrange(t):  # rows: points t, cols: basis l_i(t)
+            t = np.atleast_1d(t)
+            d = t[:, None] - theta[None, :]
+            exact = np.isclose(d, 0, atol=1e-14)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = bw / d
+                L = q / q.sum(axis=1, keepdims=True)
+            hit = exact.any(axis=1)
+            L[hit] = exact[hit].astype(float)
+            return L
+
+        for rr, Aj in self.delays:
+            row = row + np.kron(lagrange(-rr)[0], Aj)
+        if self.theta.size:
+            L = lagrange(self.theta)  # (q, N+1)
+            row = row + np.einsum("q,qi,qab->aib", self.weights, L, self.Bq).reshape(n, -1)
+        A[:n, :] = row
+        return A
+
+
+_OPS: dict = {}
+
+
+def _operator(model: LinearRFDE, quad: int):
+    """params -> (A0, [(r_j, A_j)], theta_q, w_q, B(theta_q)), lambdified once per model.
+
+    Kernel pieces with parameter-dependent widths or jumps are re-split for each value (slower).
+    """
+    key = (id(model), quad)
+    if key in _OPS and _OPS[key][0] is model:
+        return _OPS[key][1]
+    P = list(model.params)
+    names = [str(p) for p in P]
+    fA0 = sp.lambdify(P, model.A0, "numpy")
+    fdel = [(sp.lambdify(P, r, "numpy"), sp.lambdify(P, A, "numpy")) for r, A in model.delays]
+    z, w = np.polynomial.legendre.leggauss(quad)
+    fixed = all(wd.is_number for *_, wd in model.distributed)
+    pieces = []
+    if fixed:
+        for B, var, wd in model.distributed:
+            for a, b, Bp in _split(B, var, -wd, sp.S.Zero):
+                pieces.append((float(a), float(b), sp.lambdify([var, *P], list(Bp), "numpy")))
+    n = model.n
+
+    def kernel(args, values):
+        th, wt, Bq = [], [], []
+        todo = pieces if fixed else [
+            (float(a), float(b), sp.lambdify([var, *P], list(Bp), "numpy"))
+            for B, var, wd in model.distributed for a, b, Bp in _split(B.subs(values), var, -wd.subs(values), sp.S.Zero)]
+        for a, b, f in todo:
+            nodes = a + (b - a) * (z + 1) / 2
+            vals = np.stack([np.broadcast_to(np.asarray(v, dtype=float), nodes.shape) for v in f(nodes, *args)], -1)
+            th.append(nodes); wt.append(w * (b - a) / 2); Bq.append(vals.reshape(-1, n, n))
+        if not th:
+            return np.zeros(0), np.zeros(0), np.zeros((0, n, n))
+        return np.concatenate(th), np.concatenate(wt), np.concatenate(Bq)
+
+    def op(params):
+        by = {str(k): v for k, v in dict(params or {}).items()}
+        missing = [m for m in names if m not in by]
+        unknown = [m for m in by if m not in names]
+        if missing or unknown:
+            _bind(model, params)  # raises the full ModelError
+        args = [float(by[m]) for m in names]
+        if not np.all(np.isfinite(args)):
+            raise ModelError(f"params for {model.name!r}", [f"non-finite parameter values {dict(zip(names, args))}"])
+        delays = [(float(fr(*args)), np.array(fA(*args), dtype=float)) for fr, fA in fdel]
+        bad = [r for r, _ in delays if not r > 0]
+        if bad:
+            raise ModelError(f"params for {model.name!r}", [f"delays must be positive, got {bad}"])
+        values = {} if fixed else dict(zip(P, args))
+        th, wt, Bq = kernel(args, values)
+        return np.array(fA0(*args), dtype=float), delays, th, wt, Bq
+
+    _OPS[key] = (model, op)
+    return op
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """Rightmost characteristic roots (Newton-refined), sorted by decreasing real part.
+
+    Attributes
+    ----------
+    roots : ndarray (complex)
+    abscissa : float
+        max Re lambda over the roots found.
+    verdict : str
+        'asymptotically stable', 'unstable' or 'marginal' (|abscissa| <= tol).
+    """
+
+    roots: np.ndarray
+    abscissa: float
+    verdict: str
+    tol: float
+
+    @property
+    def stable(self) -> bool:
+        return self.verdict == "asymptotically stable"
+
+
+def _verdict(alpha: float, tol: float) -> str:
+    if alpha < -tol:
+        return "asymptotically stable"
+    if alpha > tol:
+        return "unstable"
+    return "marginal"
+
+
+def characteristic_roots(model: LinearRFDE, params: Mapping | None = None, *, N: int = 40, count: int = 10,
+                         tol: float = 1e-10, quad: int = 64) -> Spectrum:
+    """The ``count`` rightmost characteristic roots: pseudospectral eigenvalues + Newton.
+
+    Parameters
+    ----------
+    model : derive.LinearRFDE
+    params : dict
+    N : int
+        Chebyshev degree of the discretisation (matrix size n (N + 1)).
+    count : int
+        How many rightmost roots to return (distinct after refinement).
+    tol : float
+        Half-width of the 'marginal' band around Re lambda = 0 for the verdict.
+
+    Raises
+    ------
+    ModelError
+        If no candidate converged under Newton (increase N).
+    """
+    F = CharacteristicFunction(model, params, quad)
+    ev = np.linalg.eigvals(F.generator_matrix(N))
+    ev = ev[np.argsort(-ev.real)][: max(2 * count, count + 2)]  # a margin for spurious far-left ones
+    roots: list[complex] = []
+    for lam0 in ev:
+        lam, ok = F.newton(lam0)
+        if ok and abs(lam - lam0) < 0.5 + 0.1 * abs(lam0) and not any(abs(lam - z) < 1e-7 * max(1, abs(z)) for z in roots):
+            roots.append(lam)
+    if not roots:
+        raise ModelError("characteristic_roots", [f"Newton converged from none of the {len(ev)} pseudospectral "
+                                                  f"eigenvalues; increase N (now {N})"])
+    roots_a = np.array(sorted(roots, key=lambda z: (-z.real, -z.imag)))[:count]
+    alpha = float(roots_a[0].real)
+    return Spectrum(roots_a, alpha, _verdict(alpha, tol), tol)
+
+
+def stability(model: LinearRFDE, params: Mapping | None = None, **kw) -> Spectrum:
+    """Stability verdict of the zero solution from the rightmost roots (see characteristic_roots)."""
+    return characteristic_roots(model, params, **kw)
+
+
+def _abscissa(model, params, N, use_lambert):
+    if use_lambert:
+        a, b, r = use_lambert(params)
+        return float(lambert_roots(a, b, r, [0])[0].real)
+    return characteristic_roots(model, params, N=N, count=1).abscissa
+
+
+def _lambert_form(model: LinearRFDE):
+    """For a scalar model with one point delay: params -> (a, b, r); else None."""
+    if model.n != 1 or len(model.delays) != 1 or model.distributed:
+        return None
+    (r, A), = model.delays
+    fa, fb, fr = (sp.lambdify(model.params, e, "numpy") for e in (model.A0[0, 0], A[0, 0], r))
+
+    def form(params):
+        by = {str(k): v for k, v in params.items()}
+        args = [float(by[str(p)]) for p in model.params]
+        return float(fa(*args)), float(fb(*args)), float(fr(*args))
+    return form
+
+
+def stability_boundary(model: LinearRFDE, param, bracket: tuple[float, float], params: Mapping | None = None,
+                       *, N: int = 40, method: str = "auto", xtol: float = 1e-14) -> float:
+    """The value of ``param`` in ``bracket`` where the spectral abscissa crosses zero (Brent).
+
+    ``method`` is 'lambert' (scalar one-delay models), 'pseudospectral', or 'auto'.
+    """
+    fixed = dict(params or {})
+    lam = _lambert_form(model) if method in ("auto", "lambert") else None
+    if method == "lambert" and lam is None:
+        raise ModelError("stability_boundary", ["method='lambert' needs a scalar model with one point delay"])
+
+    def alpha(v):
+        return _abscissa(model, fixed | {param: v}, N, lam)
+    fa, fb = alpha(bracket[0]), alpha(bracket[1])
+    if np.sign(fa) == np.sign(fb):
+        raise ModelError("stability_boundary", [f"the spectral abscissa has the same sign at both ends of "
+                                                f"{bracket} ({fa:.3g}, {fb:.3g}); give a bracket around the crossing"])
+    return brentq(alpha, *bracket, xtol=xtol, rtol=4 * np.finfo(float).eps)
+
+
+@dataclass(frozen=True)
+class StabilityChart:
+    """Spectral abscissa on a grid of two parameters; negative = asymptotically stable."""
+
+    x: np.ndarray
+    y: np.ndarray
+    abscissa: np.ndarray  # (len(y), len(x))
+    xname: str
+    yname: str
+
+    @property
+    def stable(self) -> np.ndarray:
+        return self.abscissa < 0
+
+    def plot(self, ax=None, title: str | None = None):
+        """Filled chart (stable region shaded) with the boundary abscissa = 0 drawn."""
+        import matplotlib.pyplot as plt
+
+        ax = ax or plt.gca()
+        X, Y = np.meshgrid(self.x, self.y)
+        ax.contourf(X, Y, self.stable.astype(float), levels=[-0.5, 0.5, 1.5], colors=["#f4c7c3", "#c6e5c3"])
+        ax.contour(X, Y, self.abscissa, levels=[0.0], colors="k", linewidths=1.2)
+        ax.set_xlabel(self.xname)
+        ax.set_ylabel(self.yname)
+        ax.set_title(title or "stability chart (green: asymptotically stable)")
+        return ax
+
+
+def stability_chart(model: LinearRFDE, x: tuple, y: tuple, params: Mapping | None = None, *, N: int = 24,
+                    method: str = "auto") -> StabilityChart:
+    """Spectral abscissa over a grid ``x = (param, values)``, ``y = (param, values)``.
+
+    Uses Lambert W for scalar one-delay models (``method='auto'``), else the pseudospectral
+    rightmost eigenvalue refined by Newton.
+    """
+    (px, xs), (py, ys) = x, y
+    xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    fixed = dict(params or {})
+    lam = _lambert_form(model) if method in ("auto", "lambert") else None
+    out = np.empty((ys.size, xs.size))
+    for i, yv in enumerate(ys):
+        for j, xv in enumerate(xs):
+            out[i, j] = _abscissa(model, fixed | {px: xv, py: yv}, N, lam)
+    return StabilityChart(xs, ys, out, str(px), str(py))

@@ -1,0 +1,199 @@
+"""Linear RFDEs: model validation, exact method of steps, the compiled collocation solver."""
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import derive
+import solvers
+from derive import History, LinearRFDE, ModelError, method_of_steps
+from derive.models import delayed_oscillator, hayes, negative_feedback, step_history
+
+a, b, t, th = sp.symbols("a b t theta", real=True)
+
+
+# -- bad input -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(A0=[[0]], delays=[(0, [[1]])]), "must be a positive real number"),
+    (dict(A0=[[0]], delays=[(-1, [[1]])]), "must be a positive real number"),
+    (dict(A0=[[0, 1]], delays=[(1, [[1]])]), "square n x n"),
+    (dict(A0=[[0]], delays=[(1, [[1, 2], [3, 4]])]), "expected (1, 1) to match A0"),
+    (dict(A0=[[0]], distributed=[(1 / th, th, 1)]), "not integrable"),
+    (dict(A0=[[0]], distributed=[(1, th, -2)]), "width w = -2 must be a positive"),
+    (dict(A0=[[0]]), "this is an ODE"),
+    (dict(A0=[[a]], delays=[(1, [[1]])]), "undeclared symbols ['a']"),
+    (dict(A0=[[t]], delays=[(1, [[1]])], t=t), "depends on t; only constant coefficients"),
+    (dict(A0=[[0]], delays=[(1, [[1]])], forcing=[1, 2]), "forcing has 2 entries; expected 1"),
+])
+def test_bad_models_are_rejected_with_the_problem_named(kwargs, message):
+    with pytest.raises(ModelError) as e:
+        LinearRFDE(**kwargs)
+    assert message in str(e.value)
+
+
+def test_every_problem_is_reported_at_once():
+    with pytest.raises(ModelError) as e:
+        LinearRFDE(A0=[[a]], delays=[(-1, [[1, 0]])], forcing=[1, 2])
+    assert len(e.value.problems) == 4  # undeclared a, r <= 0, A_1 shape, forcing size
+
+
+def test_history_needs_its_value_at_zero_and_the_right_size():
+    with pytest.raises(ModelError, match="value at 0 is missing"):
+        History(value0=None, segment=[1], theta=th)
+    with pytest.raises(ModelError, match="value0 has 1 entries but segment has 2"):
+        History(value0=[1], segment=[1, 2], theta=th)
+    model = negative_feedback().model
+    with pytest.raises(ModelError, match="2 components but the model has n = 1"):
+        model.check_history(History(value0=[1, 0], segment=[0, 0], theta=th))
+    with pytest.raises(ModelError, match="expected a derive.History"):
+        model.check_history([1.0])
+
+
+def test_mesh_must_align_with_delays_and_jumps():
+    ex = hayes()
+    with pytest.raises(ModelError, match=r"not a multiple of h: delay r_1 = 1.*use h = 1/2/N"):
+        solvers.solve_rfde(ex.model, ex.history, 2, 0.3, ex.params)
+    with pytest.raises(ModelError, match="history jump at theta = -1/2"):
+        solvers.solve_rfde(ex.model, ex.history, 2, 1.0, ex.params)
+    two = LinearRFDE(A0=[[0]], delays=[(1, [[-1]]), (sp.sqrt(2), [[0.1]])], name="incommensurate")
+    with pytest.raises(ModelError, match="must be commensurate"):
+        solvers.compile_rfde(two).mesh(History.continuous([1], th), 0.01, {})
+
+
+def test_parameter_values_are_checked():
+    r = sp.Symbol("r", real=True)
+    m = LinearRFDE(A0=[[0]], delays=[(r, [[-a]])], params=[a, r], name="sym_delay")
+    hist = History.continuous([1], th)
+    with pytest.raises(ModelError, match=r"missing values for parameters \['r'\]"):
+        solvers.solve_rfde(m, hist, 1, 0.25, {a: 1})
+    with pytest.raises(ModelError, match="evaluates to -1; it must be positive"):
+        solvers.solve_rfde(m, hist, 1, 0.25, {a: 1, r: -1})
+    with pytest.raises(ModelError, match="h must be a positive"):
+        solvers.solve_rfde(m, hist, 1, -0.25, {a: 1, r: 1})
+    sing = LinearRFDE(A0=[[0]], distributed=[(1 / (th + a), th, 1)], params=[a], name="param_kernel")
+    with pytest.raises(ModelError, match=r"1/\(theta \+ 1/2\) is not integrable"):  # singular only at a = 1/2
+        solvers.solve_rfde(sing, hist, 1, 0.25, {a: 0.5})
+
+
+# -- exact method of steps -----------------------------------------------------------------------
+def test_method_of_steps_negative_feedback_closed_form():
+    ex = negative_feedback()
+    sol = method_of_steps(ex.model, ex.history, 3)
+    x1, x2 = sol.pieces[0][2][0], sol.pieces[1][2][0]
+    assert sp.expand(x1 - (1 - a * t)) == 0
+    assert sp.expand(x2 - (1 - a * t + a**2 * (t - 1)**2 / 2)) == 0
+    assert [p[:2] for p in sol.pieces] == [(0, 1), (1, 2), (2, 3)]
+
+
+def test_method_of_steps_solves_the_equation_with_a_jumping_history():
+    """Independent identity: each piece satisfies x' = a x + b x(t-1) + f, x is continuous, x(0) = phi(0)."""
+    ex = hayes(forced=True)
+    vals = {a: sp.Rational(-1, 2), b: -1}
+    sol = method_of_steps(ex.model, ex.history, 3, values=vals)
+    cuts = [p[0] for p in sol.pieces]
+    assert {sp.Rational(1, 2), 1, sp.Rational(3, 2), 2, sp.Rational(5, 2)} <= set(cuts)  # breaking points
+    assert sol.at(0)[0] == 1
+    f = ex.model.forcing[0]
+    for lo, hi, x in sol.pieces:
+        for tt in (lo + (hi - lo) / 3, lo + 2 * (hi - lo) / 3):
+            res = sp.diff(x[0], t).subs(t, tt) - (vals[a] * x[0].subs(t, tt) + vals[b] * sol.at(tt - 1)[0]
+                                                   + f.subs(t, tt))
+            assert abs(float(res)) < 1e-13
+        assert abs(float(sol.at(hi)[0] - x[0].subs(t, hi))) < 1e-14
+    for (_, b1, x), (a2, _, y) in zip(sol.pieces[:-1], sol.pieces[1:]):
+        assert abs(float(x[0].subs(t, b1) - y[0].subs(t, a2))) < 1e-14
+
+
+def test_method_of_steps_rejects_distributed_delays():
+    ex = delayed_oscillator()
+    with pytest.raises(ModelError, match="point delays only"):
+        method_of_steps(ex.model, ex.history, 1, values=ex.params)
+
+
+# -- the compiled solver against exact solutions --------------------------------------------------
+def test_numeric_equals_exact_on_piecewise_polynomial_solution():
+    ex = negative_feedback()
+    exact = method_of_steps(ex.model, ex.history, 4, values={a: 1.3}).numeric()
+    sol = solvers.solve_rfde(ex.model, ex.history, 4, 1 / 8, {a: 1.3})
+    assert np.abs(sol.x - exact(sol.t)).max() < 1e-13  # Gauss quadrature is exact on these polynomials
+    tt = np.linspace(0, 4, 997)
+    assert np.abs(sol(tt) - exact(tt)).max() < 1e-6  # dense output: degree-3 collocation polynomial
+    assert np.allclose(sol(np.array([-0.7, -0.1])), 1.0)  # history
+
+
+def test_numeric_matches_exact_with_discontinuous_history_and_forcing():
+    ex = hayes(forced=True)
+    exact = method_of_steps(ex.model, ex.history, 4, values=ex.params).numeric()
+    sol = solvers.solve_rfde(ex.model, ex.history, 4, 1 / 16, ex.params)
+    assert np.abs(sol.x - exact(sol.t)).max() < 1e-11
+    tt = np.linspace(0, 4, 1001)
+    assert np.abs(sol(tt) - exact(tt)).max() < 1e-7  # measured 3.1e-8: O(h^4) dense output, h = 1/16
+    # the history is an element of M^p: its value at 0 is not the limit of its L^p part
+    assert sol(np.array([0.0]))[0, 0] == 1.0 and sol(np.array([-1e-9]))[0, 0] == 0.5
+
+
+@pytest.mark.parametrize("stages", [2, 3])
+def test_convergence_order(stages):
+    """Order 2s at mesh points, s + 1 for the dense output (Hayes, jumping history: exponentials)."""
+    ex = hayes()
+    exact = method_of_steps(ex.model, ex.history, 3, values=ex.params).numeric()
+    tt = np.linspace(0, 3, 1201)
+    hs = [1 / 4, 1 / 8, 1 / 16] if stages == 3 else [1 / 4, 1 / 8, 1 / 16, 1 / 32]
+    en, ed = [], []
+    for h in hs:
+        sol = solvers.solve_rfde(ex.model, ex.history, 3, h, ex.params, stages=stages)
+        en.append(np.abs(sol.x - exact(sol.t)).max())
+        ed.append(np.abs(sol(tt) - exact(tt)).max())
+    pn, pd = np.log2(np.array(en[:-1]) / en[1:]), np.log2(np.array(ed[:-1]) / ed[1:])
+    assert np.all(pn > 2 * stages - 0.4) and np.all(pn < 2 * stages + 1.0), pn
+    assert np.all(pd > stages + 1 - 0.3) and np.all(pd < stages + 2.0), pd
+
+
+def test_distributed_delay_eigensolution_and_order():
+    """x(t) = Re(e^{lambda t} v) solves x' = L x_t exactly when Delta(lambda) v = 0 (any kernel)."""
+    ex = delayed_oscillator()
+    spec = solvers.characteristic_roots(ex.model, ex.params, count=3)
+    lam = spec.roots[0]
+    D, _ = solvers.CharacteristicFunction(ex.model, ex.params)(lam)
+    v = np.linalg.svd(D)[2].conj()[-1]
+    assert np.abs(D @ v).max() < 1e-12
+    hist = History.continuous([sp.re(sp.exp(sp.nsimplify(lam) * th) * sp.nsimplify(complex(vi))) for vi in v], th)
+    tt = np.linspace(0, 4, 801)
+    exact = np.real(np.exp(lam * tt)[:, None] * v[None, :])
+    errs = []
+    for h in (1 / 4, 1 / 8, 1 / 16):
+        sol = solvers.solve_rfde(ex.model, hist, 4, h, ex.params)
+        errs.append(np.abs(sol(tt) - exact).max())
+    orders = np.log2(np.array(errs[:-1]) / errs[1:])
+    assert errs[-1] < 1e-7 and np.all(orders > 3.7), (errs, orders)
+
+
+def test_fundamental_matrix_closed_form():
+    """x' = -a x(t-1): X(t) = sum_k (-a)^k (t-k)^k / k! for t >= k (X(0) = 1, X = 0 before 0)."""
+    ex = negative_feedback()
+    X = solvers.fundamental_matrix(ex.model, 4, 1 / 8, {a: 0.9})
+    tt = np.linspace(-1, 4, 1001)
+    ref = sum(np.where(tt >= k, (-0.9) ** k * np.maximum(tt - k, 0) ** k / math.factorial(k), 0.0) for k in range(5))
+    assert np.abs(X(tt)[:, 0, 0] - ref).max() < 1e-6
+    assert X(np.array([0.0]))[0, 0, 0] == 1.0 and X(np.array([-1e-12]))[0, 0, 0] == 0.0
+
+
+def test_fundamental_matrix_two_dimensional_identity_at_zero():
+    ex = delayed_oscillator()
+    X = solvers.fundamental_matrix(ex.model, 2, 1 / 8, ex.params)
+    assert np.array_equal(X(np.array([0.0]))[0], np.eye(2))
+    # column i is the solution with history (e_i, 0): compare with solve_rfde directly
+    hist = History(value0=[0, 1], segment=[0, 0], theta=th)
+    sol = solvers.solve_rfde(ex.model, hist, 2, 1 / 8, ex.params)
+    assert np.abs(X(sol.t)[:, :, 1] - sol.x).max() < 1e-15
+
+
+def test_compiled_once_for_all_steps_and_parameters():
+    ex = negative_feedback()
+    s1 = solvers.compile_rfde(ex.model)
+    lib = s1.library.path
+    solvers.solve_rfde(ex.model, ex.history, 2, 1 / 4, {a: 0.5})
+    solvers.solve_rfde(ex.model, ex.history, 2, 1 / 64, {a: 2.0})
+    assert solvers.compile_rfde(ex.model).library.path == lib
+    assert derive.LinearRFDE is LinearRFDE and step_history().value0[0] == 1

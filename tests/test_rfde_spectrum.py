@@ -1,0 +1,115 @@
+"""Characteristic roots (Lambert W, pseudospectral + Newton), stability verdicts and charts."""
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.optimize import brentq
+
+import solvers
+from derive import ModelError
+from derive.models import delayed_oscillator, hayes, negative_feedback
+
+a, b, c, k = sp.symbols("a b c k", real=True)
+
+
+@pytest.mark.parametrize("pa, pb", [(0.0, -1.3), (0.5, -2.0), (-1.0, 0.3), (0.7, 0.2), (-2.0, -5.0)])
+def test_pseudospectral_newton_equals_lambert(pa, pb):
+    ex = hayes()
+    spec = solvers.characteristic_roots(ex.model, {a: pa, b: pb}, count=8)
+    lw = solvers.lambert_roots(pa, pb, 1.0, range(-6, 7))
+    for z in spec.roots:
+        assert np.min(np.abs(lw - z)) < 1e-12 * max(1, abs(z))
+        assert abs(z - pa - pb * np.exp(-z)) < 1e-12 * max(1, abs(z))  # the characteristic equation itself
+    # the principal branch is the rightmost root, and it is the first one found
+    assert abs(spec.roots[0].real - lw[6].real) < 1e-12 and lw[6].real >= lw.real.max() - 1e-14
+    assert spec.stable == (lw[6].real < 0)
+
+
+def test_lambert_branch_point_double_root():
+    """x' = -a x(t-1) at a = 1/e: lambda + a e^{-lambda} has the double root -1 (W_0 = W_-1 = -1)."""
+    a0 = np.exp(-1)
+    l0, lm1 = solvers.lambert_roots(0.0, -a0, 1.0, [0, -1])
+    for z in (l0, lm1):
+        assert abs(z + 1) < 1e-7  # branch point: the roots are sqrt-sensitive to the rounding of 1/e
+    g, dg = (lambda z: z + a0 * np.exp(-z)), (lambda z: 1 - a0 * np.exp(-z))
+    assert abs(g(-1.0)) < 1e-15 and abs(dg(-1.0)) < 1e-15  # g(-1) = g'(-1) = 0: a double root
+    # just off the branch point: two real roots for a < 1/e, a complex pair for a > 1/e
+    lo = solvers.lambert_roots(0.0, -(a0 - 1e-4), 1.0, [0, -1])
+    hi = solvers.lambert_roots(0.0, -(a0 + 1e-4), 1.0, [0, -1])
+    assert np.all(np.abs(lo.imag) < 1e-15) and lo[0].real > -1 > lo[1].real
+    assert abs(hi[0] - np.conj(hi[1])) < 1e-14 and abs(hi[0].imag) > 1e-3
+    # the pseudospectral generator has two eigenvalues at -1 (error ~ sqrt of its accuracy)
+    F = solvers.CharacteristicFunction(negative_feedback().model, {a: a0})
+    ev = np.linalg.eigvals(F.generator_matrix(40))
+    assert np.sum(np.abs(ev + 1) < 1e-5) == 2
+
+
+def test_stability_boundary_pi_over_two():
+    m = negative_feedback().model
+    for method in ("lambert", "pseudospectral"):
+        a_star = solvers.stability_boundary(m, a, (1.0, 2.0), method=method)
+        assert abs(a_star - np.pi / 2) < 1e-8, (method, a_star - np.pi / 2)
+    # at the boundary the rightmost pair is +- i pi/2
+    z = solvers.characteristic_roots(m, {a: np.pi / 2}, count=2).roots
+    assert np.allclose(sorted(z.imag), [-np.pi / 2, np.pi / 2], atol=1e-12) and np.abs(z.real).max() < 1e-12
+    assert solvers.stability(m, {a: np.pi / 2}).verdict == "marginal"
+
+
+def test_verdict_agrees_with_simulation_across_the_boundary():
+    ex = negative_feedback()
+    for av, verdict in ((np.pi / 2 - 0.05, "asymptotically stable"), (np.pi / 2 + 0.05, "unstable")):
+        spec = solvers.stability(ex.model, {a: av})
+        assert spec.verdict == verdict
+        sol = solvers.solve_rfde(ex.model, ex.history, 60, 1 / 16, {a: av})
+        early = np.abs(sol.x[(sol.t > 10) & (sol.t <= 20)]).max()
+        late = np.abs(sol.x[sol.t > 50]).max()
+        # the envelope follows e^{alpha t}: |x| over a window 40 later scales by about e^{40 alpha}
+        assert (late < early) == (verdict == "asymptotically stable")
+        assert abs(np.log(late / early) / 40 - spec.abscissa) < 0.01
+
+
+def test_hayes_chart_matches_the_analytic_boundary():
+    """Boundary: b = -a (a < 1) and the curve a = w cot w, b = -w / sin w, w in (0, pi)."""
+    m = hayes().model
+    for w in (0.6, 1.2, np.pi / 2, 2.2, 2.8):
+        aw, bw = w / np.tan(w), -w / np.sin(w)
+        inside = min(0.2, (-bw - aw) / 2)  # stable for -b in (a, -bw): step inside that interval
+        b_star = solvers.stability_boundary(m, b, (bw - 0.3, bw + inside), {a: aw}, method="pseudospectral")
+        assert abs(b_star - bw) < 1e-9
+    xs, ys = np.linspace(-3, 0.9, 14), np.linspace(-4, 2, 13)
+    chart = solvers.stability_chart(m, (a, xs), (b, ys))
+    for i, yv in enumerate(ys):
+        for j, xv in enumerate(xs):
+            if -yv > xv + 0.05:  # b < -a: stable iff -b below the curve; find the curve's -b at this a
+                w = brentq(lambda w: w / np.tan(w) - xv, 1e-9, np.pi - 1e-9)
+                expected = -yv < w / np.sin(w)
+                if abs(-yv - w / np.sin(w)) > 0.05:
+                    assert chart.stable[i, j] == expected, (xv, yv)
+            elif -yv < xv - 0.05:
+                assert not chart.stable[i, j]
+
+
+def test_general_spectrum_two_dimensional_distributed():
+    ex = delayed_oscillator()
+    spec = solvers.characteristic_roots(ex.model, ex.params, count=6)
+    lam = sp.Symbol("lam")
+    det = sp.lambdify(lam, ex.model.subs(ex.params).characteristic_equation(lam), "numpy")
+    for z in spec.roots:
+        assert abs(det(z)) < 1e-11  # sympy's closed-form characteristic equation (independent of the quadrature)
+    # the pseudospectral eigenvalues converge spectrally to the refined root
+    F = solvers.CharacteristicFunction(ex.model, ex.params)
+    errs = [np.min(np.abs(np.linalg.eigvals(F.generator_matrix(N)) - spec.roots[0])) for N in (4, 8, 16)]
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-9
+
+
+def test_chart_for_the_distributed_example_and_bad_bracket():
+    ex = delayed_oscillator()
+    chart = solvers.stability_chart(ex.model, (c, np.array([0.05, 1.0])), (k, np.array([-0.5, 0.2, 3.0])))
+    for i, kv in enumerate(chart.y):
+        for j, cv in enumerate(chart.x):
+            direct = solvers.stability(ex.model, {c: cv, k: kv})
+            assert chart.stable[i, j] == direct.stable
+            assert abs(chart.abscissa[i, j] - direct.abscissa) < 1e-12
+    with pytest.raises(ModelError, match="same sign at both ends"):
+        solvers.stability_boundary(negative_feedback().model, a, (0.1, 0.2))
+    with pytest.raises(ValueError, match="delay r must be positive"):
+        solvers.lambert_roots(0, 1, 0)
