@@ -14,6 +14,14 @@ from ._rules import Rule, get_rule, midpoint, trapezoid, left, right, gauss_lege
 from ._equations import Blocks, DiscreteEquations
 from ._discrete_lagrangian import discrete_lagrangian, DiscreteLagrangian
 from ._euler_lagrange import euler_lagrange, lagrange_dalembert, DISCRETE_CONSTRAINTS
+from ._dirac import lagrange_dirac, dirac_principle, DiracPrinciple
+from ._melnikov import PlanarHamiltonian, FourierModes
+from ._rfde import LinearRFDE, History, StepsSolution, method_of_steps
+from ._groups import (MatrixGroup, Representation, representation, direct_sum, SO2, SO3, SE2, SE3, Rn,
+                      product)
+from ._group_maps import GroupMap, cayley, expmap, group_map
+from ._euler_poincare import Advected, Shape, ReducedModel, euler_poincare, EP_RULES
+from . import _groups as groups, _group_maps as maps
 from . import models
 
 __all__ = [
@@ -21,4 +29,10 @@ __all__ = [
     "Rule", "get_rule", "midpoint", "trapezoid", "left", "right", "gauss_legendre", "RULES",
     "Blocks", "DiscreteEquations", "discrete_lagrangian", "DiscreteLagrangian",
     "euler_lagrange", "lagrange_dalembert", "DISCRETE_CONSTRAINTS", "models",
+    "MatrixGroup", "Representation", "representation", "direct_sum", "SO2", "SO3", "SE2", "SE3", "Rn",
+    "product", "GroupMap", "cayley", "expmap", "group_map", "Advected", "Shape", "ReducedModel",
+    "euler_poincare", "EP_RULES", "groups", "maps",
+    "lagrange_dirac", "dirac_principle", "DiracPrinciple",
+    "PlanarHamiltonian", "FourierModes",
+    "LinearRFDE", "History", "StepsSolution", "method_of_steps",
 ]

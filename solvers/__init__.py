@@ -14,9 +14,26 @@ from ._codegen import CompileError, Library, build_library, default_cache_dir, f
 from ._functions import StepFunctions, build_functions
 from ._simulate import Simulator, SolverError, Trajectory, compile, driver_source, export_c
 from ._translate import TranslationError, Translator
+from ._optimal_control import OptimalControlSolution, OptimizationError, TrajectoryProblem
+from ._lqr import LQRTracker, riccati, tracking_lqr
+from ._melnikov import (Check, FamilyEnd, MelnikovAnalysis, MelnikovError, PeriodicOrbit, Resonance,
+                        SubharmonicMelnikov, Verdict, melnikov)
+from ._rfde import (FundamentalMatrix, RFDEError, RFDESolution, RFDESolver, collocation, compile_rfde,
+                    fundamental_matrix, solve_rfde)
+from ._rfde_spectrum import (CharacteristicFunction, Spectrum, StabilityChart, characteristic_roots,
+                             lambert_roots, stability, stability_boundary, stability_chart)
+from ._rfde_voc import MpElement, mp_grid, segment, voc_mp, voc_pointwise
 
 __all__ = [
     "compile", "export_c", "Simulator", "Trajectory", "SolverError", "CompileError", "TranslationError",
     "build_functions", "StepFunctions", "Translator", "build_library", "generate_c", "Library",
     "default_cache_dir", "find_compiler", "driver_source",
+    "TrajectoryProblem", "OptimalControlSolution", "OptimizationError",
+    "tracking_lqr", "LQRTracker", "riccati",
+    "melnikov", "MelnikovAnalysis", "MelnikovError", "Resonance", "SubharmonicMelnikov", "PeriodicOrbit",
+    "Verdict", "Check", "FamilyEnd",
+    "compile_rfde", "solve_rfde", "fundamental_matrix", "RFDESolver", "RFDESolution", "FundamentalMatrix",
+    "RFDEError", "collocation", "lambert_roots", "characteristic_roots", "stability", "stability_boundary",
+    "stability_chart", "Spectrum", "StabilityChart", "CharacteristicFunction", "MpElement", "mp_grid",
+    "segment", "voc_pointwise", "voc_mp",
 ]

@@ -2,6 +2,17 @@
 example parameter values); nothing here is a silent default inside the toolkit."""
 from ._example import Example
 from .vector_space import pendulum, double_pendulum, pendulum_chain, spherical_pendulum, knife_edge, cart_pole
+from .lie_groups import free_rigid_body, heavy_top, underwater_vehicle, planar_body_in_fluid
+from .nonholonomic import (chaplygin_sled, rolling_disk, nonholonomic_particle, lc_circuit, lc_two_loops,
+                           lotka_volterra)
+from .planar_hamiltonian import (MelnikovExample, duffing_well, forced_pendulum, damped_potential,
+                                 harmonic_oscillator, hamiltonian_perturbation)
+from .delay import DelayExample, negative_feedback, hayes, delayed_oscillator, step_history
 
 __all__ = ["Example", "pendulum", "double_pendulum", "pendulum_chain", "spherical_pendulum",
-           "knife_edge", "cart_pole"]
+           "knife_edge", "cart_pole",
+           "chaplygin_sled", "rolling_disk", "nonholonomic_particle", "lc_circuit", "lc_two_loops", "lotka_volterra",
+           "free_rigid_body", "heavy_top", "underwater_vehicle", "planar_body_in_fluid",
+           "MelnikovExample", "duffing_well", "forced_pendulum", "damped_potential", "harmonic_oscillator",
+           "hamiltonian_perturbation",
+           "DelayExample", "negative_feedback", "hayes", "delayed_oscillator", "step_history"]

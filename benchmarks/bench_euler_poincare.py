@@ -1,0 +1,136 @@
+"""Benchmark: the underwater vehicle's discrete Euler–Poincaré step (Cayley map, left rule).
+
+Side by side in one run:
+  * dmech compiled C loop (``solvers.compile(eqs)``; the whole run in C),
+  * dmech in CasADi's VM (``backend="vm"``, mapaccum chunks),
+  * a plain Python/numpy loop solving the same equations (DESIGN.md §1.2, typed in numpy) with
+    scipy.optimize.fsolve given the analytic Jacobian of the residual, one call per step.
+The trajectories are compared to check that the loops solve the same equations.
+
+Run: ``python benchmarks/bench_euler_poincare.py [steps]``. Not a test.
+"""
+from __future__ import annotations
+
+import platform
+import sys
+import time
+
+import numpy as np
+from scipy.optimize import fsolve
+
+import derive
+import solvers
+
+
+def hat(w):
+    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+
+def cross(a, b):
+    """a x b (np.cross costs ~50 us per call on 3-vectors; this is the fair baseline)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def cay(w):
+    return np.linalg.solve(np.eye(3) - hat(w) / 2, np.eye(3) + hat(w) / 2)
+
+
+def python_loop(p, R0, w0, eta0, nu0, h, steps, tol=1e-12, solver="fsolve"):
+    """The printed equations of DESIGN.md §1.2 stepped in Python (unknowns omega_k, nu_k), each step
+    solved by scipy's fsolve (MINPACK hybrj, analytic Jacobian) or by a numpy Newton loop, to
+    max|residual| <= tol as dmech does."""
+    M, J = np.diag([p["m1"], p["m2"], p["m3"]]), np.diag([p["J1"], p["J2"], p["J3"]])
+    r, W, B = np.array([p["r1"], p["r2"], p["r3"]]), (p["m"] - p["rhoV"]) * p["g"], p["rhoV"] * p["g"]
+    R, a, eta = R0.copy(), R0.T @ np.array([0.0, 0.0, 1.0]), np.array(eta0, float)
+    mu, pi = J @ w0, M @ nu0                    # continuous Legendre transform, as dmech does
+    z = np.concatenate([w0, nu0])
+    Rs = np.empty((steps + 1, 3, 3))
+    Rs[0] = R
+
+    def res(z):
+        w, nu = z[:3], z[3:]
+        Jw = J @ w
+        r1 = Jw + h / 2 * cross(w, Jw) + h**2 / 4 * w * (w @ Jw) + h * B * cross(r, a) \
+            - h * cross(M @ nu, nu) - mu
+        r2 = h * W * a + pi - M @ nu
+        return np.concatenate([r1, r2])
+
+    def jac(z):
+        w, nu = z[:3], z[3:]
+        Jw = J @ w
+        d1w = J + h / 2 * (hat(w) @ J - hat(Jw)) + h**2 / 4 * ((w @ Jw) * np.eye(3) + np.outer(w, 2 * Jw))
+        d1n = -h * (hat(M @ nu) - hat(nu) @ M)          # d/dnu of -h (M nu) x nu
+        top = np.hstack([d1w, d1n])
+        bot = np.hstack([np.zeros((3, 3)), -M])
+        return np.vstack([top, bot])
+
+    for k in range(steps):
+        if solver == "fsolve":
+            z = fsolve(res, z, fprime=jac, xtol=1e-13)
+        else:
+            for _ in range(50):
+                rz = res(z)
+                if np.abs(rz).max() <= tol:
+                    break
+                z = z - np.linalg.solve(jac(z), rz)
+        if np.abs(res(z)).max() > tol:
+            raise RuntimeError(f"fsolve failed at step {k}: residual {np.abs(res(z)).max():.2e}")
+        w, nu = z[:3], z[3:]
+        T = cay(h * w)
+        Jw = J @ w
+        mu = Jw - h / 2 * cross(w, Jw) + h**2 / 4 * w * (w @ Jw)
+        pi = T.T @ (M @ nu)
+        R = R @ T
+        a = T.T @ a
+        eta = T.T @ (eta + h * nu)
+        Rs[k + 1] = R
+    return Rs
+
+
+def main(steps: int = 20_000) -> None:
+    ex = derive.models.underwater_vehicle()
+    eqs = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), rule="left")
+    # Neutral buoyancy (rhoV = m) keeps the long runs bounded: a sinking vehicle reaches ~1e3 m/s
+    # after 10^3 s (no drag), where an absolute Newton tolerance of 1e-12 is below round-off.
+    P = {str(k): k for k in ex.params}
+    params = dict(ex.params) | {P["rhoV"]: ex.params[P["m"]]}
+    p = {str(k): v for k, v in params.items()}
+    start = dict(g0=np.eye(3), omega0=[0.3, -0.4, 0.6], eta0=[0.0, 0.0, 0.0], nu0=[1.0, 0.0, 0.2])
+    h = 0.005
+    t0 = time.perf_counter()
+    sim_c = solvers.compile(eqs)
+    t_build = time.perf_counter() - t0
+    sim_vm = solvers.compile(eqs, backend="vm")
+    sim_c.run(**start, h=h, steps=100, params=params)
+    n_c = steps * 10
+    tc = min(sim_c.run(**start, h=h, steps=n_c, params=params).wall_time for _ in range(3)) / n_c
+    tr_c = sim_c.run(**start, h=h, steps=steps, params=params)
+    t0 = time.perf_counter()
+    tr_vm = sim_vm.run(**start, h=h, steps=steps, params=params)
+    tvm = (time.perf_counter() - t0) / steps
+    n_py = steps // 10
+    py = {}
+    for solver in ("fsolve", "newton"):
+        t0 = time.perf_counter()
+        Rs = python_loop(p, np.eye(3), np.array(start["omega0"]), start["eta0"], np.array(start["nu0"]), h, n_py,
+                         solver=solver)
+        py[solver] = ((time.perf_counter() - t0) / n_py, np.abs(Rs.reshape(n_py + 1, 9) - tr_c["g"][:n_py + 1]).max(),
+                      np.abs(Rs.reshape(n_py + 1, 9) - tr_vm["g"][:n_py + 1]).max())
+    agree_vm = np.abs(tr_vm["g"][:n_py + 1] - tr_c["g"][:n_py + 1]).max()
+    print(f"underwater vehicle, discrete Euler–Poincaré (Cayley, left rule), h = {h}, Newton tol 1e-12")
+    print(f"machine: {platform.processor() or platform.machine()}, python {sys.version.split()[0]}, "
+          f"2 cores (shared); compile (cached or not) {t_build:.2f} s")
+    print(f"  compiled C loop        : {tc * 1e6:8.2f} us/step  ({n_c} steps, best of 3)")
+    print(f"  CasADi VM              : {tvm * 1e6:8.2f} us/step  ({steps} steps)   max |R_VM - R_C| over {n_py} steps {agree_vm:.1e}")
+    for solver, label in (("fsolve", "Python + scipy fsolve"), ("newton", "Python + numpy Newton")):
+        t, d, dvm = py[solver]
+        print(f"  {label:23s}: {t * 1e6:8.2f} us/step  ({n_py} steps)    max |R_py - R_C| {d:.1e}, "
+              f"|R_py - R_VM| {dvm:.1e}")
+    print("  (C and VM stop Newton at different points below tol = 1e-12: the C step's median residual is "
+          f"{np.median(tr_c.residual):.0e}, the VM's {np.median(tr_vm.residual):.0e}; they drift apart by ~1e-13 per step)")
+    print(f"  ratios to C: VM {tvm / tc:.0f}x, fsolve loop {py['fsolve'][0] / tc:.0f}x, "
+          f"numpy Newton loop {py['newton'][0] / tc:.0f}x")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 20_000)

@@ -1,0 +1,430 @@
+"""Reduced models on Q x G and their discrete Euler–Poincaré equations with advected parameters.
+
+DESIGN.md §1.2 (Ono, Fiori & Peng, arXiv:2501.12940). The reduced discrete Lagrangian of step k is
+
+    l^d_k = h [ b0 l(eta_k, nu_k, xi_k, a_k) + b1 l(eta_{k+1}, nu^+_k, xi_k, a_{k+1}) ]
+
+with nu^+_k = tau(-h xi_k) nu_k (the same velocity seen from the frame g_{k+1}):
+'left' (b0, b1) = (1, 0) is the source's choice, 'right' = (0, 1), and 'trapezoid' = (1/2, 1/2)
+is symmetric (reversing the step swaps the two terms), hence second order. Collecting the
+variations (zeta_k = g_k^{-1} dg_k, w_k = g_k^{-1} dq_k) gives, with A = partials of l at the
+first node and B at the second, D = the diamond terms and T, F body torques and forces,
+
+    EP-xi:  (dtau^{-1}_{h xi_k})^* Xi_k - h b0 (D^A_k + T^A_k) - mu_k = 0,      Xi = b0 A_xi + b1 B_xi
+    EP-eta: pi_k + h b0 (A_eta + F^A)_k - b0 A_nu,k - b1 L*_{tau(-h xi_k)} B_nu,k = 0
+
+where the incoming momenta are carried as state:
+
+    mu_{k+1} = (dtau^{-1}_{-h xi_k})^* Xi_k + h b1 (D^B_k + T^B_k)
+    pi_{k+1} = b0 L*_{tau(h xi_k)} A_nu,k + b1 (h B_eta,k + B_nu,k + h F^B_k)
+
+and g_{k+1} = g_k tau(h xi_k), a_{k+1} = tau(-h xi_k) a_k, eta_{k+1} = tau(-h xi_k)(eta_k + h nu_k).
+For the left rule these are exactly (EP-xi), (EP-eta) of DESIGN.md §1.2. dtau^{-1}, its dual, the
+diamonds and L* all come from the group map and the representations.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import sympy as sp
+
+from ._equations import Blocks, DiscreteEquations, NamedFunction
+from ._group_maps import GroupMap
+from ._groups import MatrixGroup, Representation
+from ._model import ModelError, _velocity_hessian_singular
+from ._rules import Rule, get_rule
+
+__all__ = ["Advected", "Shape", "ReducedModel", "euler_poincare", "EP_RULES"]
+
+#: Rules offered by :func:`euler_poincare`: name -> (b0, b1, order, symmetric).
+EP_RULES = {"left": (sp.S.One, sp.S.Zero, 1, False), "right": (sp.S.Zero, sp.S.One, 1, False),
+            "trapezoid": (sp.S.Half, sp.S.Half, 2, True)}
+
+
+@dataclass(frozen=True, eq=False)
+class Advected:
+    """An advected parameter a in a representation space: body value a_k = g_k^{-1} . a_spatial.
+
+    Parameters
+    ----------
+    name : str
+        Block name in the trajectory (e.g. ``"a"``, ``"Gamma"``).
+    symbols : sequence of Symbol
+        Body-frame components as they appear in the Lagrangian.
+    representation : Representation
+    spatial : sequence of Expr
+        The fixed spatial value a_0 (may use parameters), e.g. e_3.
+    """
+
+    name: str
+    symbols: tuple[sp.Symbol, ...]
+    representation: Representation
+    spatial: tuple[sp.Expr, ...]
+
+    def __post_init__(self):
+        object.__setattr__(self, "symbols", tuple(self.symbols))
+        object.__setattr__(self, "spatial", tuple(sp.sympify(s) for s in self.spatial))
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """The vector space Q the group acts on: body position eta = g^{-1} q and body velocity
+    nu = g^{-1} q_dot, with the representation giving the action."""
+
+    eta: tuple[sp.Symbol, ...]
+    nu: tuple[sp.Symbol, ...]
+    representation: Representation
+
+    def __post_init__(self):
+        object.__setattr__(self, "eta", tuple(self.eta))
+        object.__setattr__(self, "nu", tuple(self.nu))
+
+
+def _same_group(a: MatrixGroup, b: MatrixGroup) -> bool:
+    return a is b or (a.name == b.name and a.basis == b.basis)
+
+
+@dataclass(frozen=True, eq=False)
+class ReducedModel:
+    """A mechanical system on Q x G reduced by its left G-symmetry: l(eta, nu, xi, a).
+
+    Parameters
+    ----------
+    group : MatrixGroup
+    xi : sequence of Symbol
+        Body angular (algebra) velocity coordinates, ``group.dim`` of them.
+    lagrangian : Expr
+        The reduced Lagrangian l(eta, nu, xi, a; params).
+    params : sequence of Symbol
+    advected : sequence of Advected, optional
+    shape : Shape, optional
+    torques : sequence of Expr, optional
+        Body-frame generalised forces on the algebra (one per xi), functions of
+        (eta, nu, xi, a, inputs, params); virtual work <T, zeta>.
+    forces : sequence of Expr, optional
+        Body-frame forces on Q (one per eta); virtual work <F, w>.
+    inputs : sequence of Symbol, optional
+    name : str
+    algebra_name : str
+        Block name of xi in the equations and trajectories (e.g. ``"omega"``).
+
+    Raises
+    ------
+    ModelError
+        Listing every problem found (wrong counts, mismatched representation sizes, a Lagrangian
+        without xi dependence, undeclared symbols, a singular velocity Hessian, ...).
+    """
+
+    group: MatrixGroup
+    xi: tuple[sp.Symbol, ...]
+    lagrangian: sp.Expr
+    params: tuple[sp.Symbol, ...] = ()
+    advected: tuple[Advected, ...] = ()
+    shape: Shape | None = None
+    torques: tuple[sp.Expr, ...] = ()
+    forces: tuple[sp.Expr, ...] = ()
+    inputs: tuple[sp.Symbol, ...] = ()
+    name: str = "reduced"
+    algebra_name: str = "xi"
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        for k in ("xi", "params", "advected", "torques", "forces", "inputs"):
+            set_(k, tuple(getattr(self, k) or ()))
+        set_("lagrangian", sp.sympify(self.lagrangian))
+        set_("torques", tuple(sp.sympify(t) for t in self.torques))
+        set_("forces", tuple(sp.sympify(f) for f in self.forces))
+        problems: list[str] = []
+        G = self.group
+        if not isinstance(G, MatrixGroup):
+            raise ModelError(f"ReducedModel {self.name!r}", [f"group must be a MatrixGroup, got {type(G).__name__}"])
+        if not self.name.isidentifier():
+            problems.append(f"name {self.name!r} must be a valid identifier (it names C symbols)")
+        if len(self.xi) != G.dim:
+            problems.append(f"{len(self.xi)} algebra symbols xi given but {G.name} has dimension {G.dim}; "
+                            f"give one per basis element")
+        sh = self.shape
+        if sh is not None:
+            if not isinstance(sh, Shape):
+                problems.append("shape must be a derive.Shape(eta, nu, representation)")
+                sh = None
+            else:
+                if len(sh.eta) != len(sh.nu):
+                    problems.append(f"shape: eta has {len(sh.eta)} symbols but nu has {len(sh.nu)}")
+                if len(sh.eta) != sh.representation.dim:
+                    problems.append(f"shape: the representation acts on R^{sh.representation.dim} but eta has "
+                                    f"{len(sh.eta)} symbols")
+                if not _same_group(sh.representation.group, G):
+                    problems.append(f"shape: the representation is of {sh.representation.group.name}, not {G.name}")
+        names = [self.algebra_name, "g", "mu", "pi", "eta", "nu"]
+        for adv in self.advected:
+            if not isinstance(adv, Advected):
+                problems.append("advected entries must be derive.Advected(name, symbols, representation, spatial)")
+                continue
+            r = adv.representation
+            if len(adv.symbols) != r.dim:
+                problems.append(f"advected {adv.name!r}: the representation acts on R^{r.dim} but "
+                                f"{len(adv.symbols)} symbols are given")
+            if len(adv.spatial) != r.dim:
+                problems.append(f"advected {adv.name!r}: spatial value has {len(adv.spatial)} entries, expected {r.dim}")
+            if not _same_group(r.group, G):
+                problems.append(f"advected {adv.name!r}: the representation is of {r.group.name}, not {G.name}")
+            extra = set().union(*[s.free_symbols for s in adv.spatial]) - set(self.params)
+            if extra:
+                problems.append(f"advected {adv.name!r}: spatial value uses undeclared symbols {sorted(map(str, extra))}")
+            if adv.name in names or not adv.name.isidentifier():
+                problems.append(f"advected name {adv.name!r} clashes with another block or is not an identifier")
+            names.append(adv.name)
+        adv_syms = [s for a in self.advected if isinstance(a, Advected) for s in a.symbols]
+        eta = list(sh.eta) if sh else []
+        nu = list(sh.nu) if sh else []
+        all_syms = [*self.xi, *eta, *nu, *adv_syms, *self.params, *self.inputs]
+        bad = [s for s in all_syms if not isinstance(s, sp.Symbol)]
+        if bad:
+            problems.append(f"xi, eta, nu, advected symbols, params and inputs must be plain Symbols; not symbols: {bad}")
+        dup = sorted({str(s) for s in all_syms if all_syms.count(s) > 1})
+        if dup:
+            problems.append(f"symbols used in more than one role: {dup}")
+        state_syms = set(self.xi) | set(eta) | set(nu) | set(adv_syms)
+        extra = self.lagrangian.free_symbols - state_syms - set(self.params)
+        if extra:
+            problems.append(f"the Lagrangian uses undeclared symbols {sorted(map(str, extra))}; add them to "
+                            "params= (or declare them as xi, shape or advected symbols)")
+        if self.xi and not (self.lagrangian.free_symbols & set(self.xi)):
+            problems.append("the Lagrangian does not depend on the algebra velocities xi; there is no "
+                            "rotational dynamics to derive")
+        if self.torques and len(self.torques) != G.dim:
+            problems.append(f"torques has {len(self.torques)} entries, expected {G.dim} (one per xi)")
+        if self.forces and len(self.forces) != len(eta):
+            problems.append(f"forces has {len(self.forces)} entries, expected {len(eta)} (one per eta)")
+        if self.inputs and not (self.torques or self.forces):
+            problems.append("inputs given but no torques or forces; inputs enter only through them")
+        for label, exprs in (("torques", self.torques), ("forces", self.forces)):
+            for i, e in enumerate(exprs):
+                ex = e.free_symbols - state_syms - set(self.params) - set(self.inputs)
+                if ex:
+                    problems.append(f"{label}[{i}] uses undeclared symbols {sorted(map(str, ex))}")
+        if not problems:
+            vel = [*self.xi, *nu]
+            if _velocity_hessian_singular(self.lagrangian, [*eta, *adv_syms], vel, self.params):
+                problems.append("the Hessian of l in (xi, nu) is singular: the discrete Legendre map is not "
+                                "invertible and Newton's method cannot solve the step")
+        if problems:
+            raise ModelError(f"ReducedModel {self.name!r}", problems)
+
+    @property
+    def eta(self) -> tuple[sp.Symbol, ...]:
+        return self.shape.eta if self.shape else ()
+
+    @property
+    def nu(self) -> tuple[sp.Symbol, ...]:
+        return self.shape.nu if self.shape else ()
+
+    @property
+    def slots(self) -> tuple[sp.Symbol, ...]:
+        """Arguments of l in order (eta, nu, xi, advected...)."""
+        return (*self.eta, *self.nu, *self.xi, *[s for a in self.advected for s in a.symbols])
+
+
+def _col(xs) -> sp.Matrix:
+    return sp.Matrix(list(xs)) if len(xs) else sp.zeros(0, 1)
+
+
+def _rule_weights(rule) -> tuple[str, sp.Expr, sp.Expr, int, bool]:
+    if isinstance(rule, str) and rule in EP_RULES:
+        return (rule, *EP_RULES[rule])
+    r: Rule = get_rule(rule)
+    nodes = dict(zip(r.nodes, r.weights))
+    if r.degree == 1 and set(nodes) <= {0, 1}:
+        return r.name, nodes.get(0, sp.S.Zero), nodes.get(1, sp.S.Zero), r.order, r.symmetric
+    raise ValueError(f"euler_poincare supports the rules {sorted(EP_RULES)} (quadrature at the frames "
+                     f"g_k, g_k+1); {r.name!r} needs an intermediate frame and is not offered")
+
+
+def euler_poincare(model: ReducedModel, tau: GroupMap, rule: "str | Rule" = "left",
+                   name: str | None = None) -> DiscreteEquations:
+    """Discrete Euler–Poincaré equations with advected parameters (DESIGN.md §1.2).
+
+    Parameters
+    ----------
+    model : ReducedModel
+    tau : GroupMap
+        The group difference map (``derive.cayley(G)``, ``derive.expmap(G)``, ``derive.group_map``).
+    rule : {'left', 'right', 'trapezoid'}
+        'left' is the source's l^d = h l(eta_k, nu_k, xi_k, a_k) (order 1); 'trapezoid' averages
+        it with the same Lagrangian seen from g_{k+1} (symmetric, order 2).
+    name : str, optional
+        Names the generated code (default: the model's name).
+
+    Returns
+    -------
+    DiscreteEquations
+        State ``g`` (free entries of g_k), advected blocks, ``eta``, ``mu`` (incoming algebra
+        momentum), ``pi`` (incoming shape momentum); unknowns ``<algebra_name>`` and ``nu``;
+        initial data ``g`` (the full matrix), ``<algebra_name>`` and, with a shape space,
+        ``eta``, ``nu`` (continuous velocities; the momenta come from the continuous Legendre
+        transform mu_0 = dl/dxi, pi_0 = dl/dnu). Invariants: ``energy``, ``spatial_momentum``
+        Ad*_{g_k^{-1}} (dtau^{-1}_{h xi_k})^* Xi_k, ``group_defect`` and, with a shape space,
+        ``position`` q_k = g_k . eta_k.
+
+    Examples
+    --------
+    >>> import derive
+    >>> ex = derive.models.free_rigid_body()
+    >>> eqs = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), rule="left")
+    >>> eqs.unknowns.names, eqs.state.names
+    (('omega',), ('g', 'mu'))
+    """
+    if not isinstance(model, ReducedModel):
+        raise TypeError(f"euler_poincare takes a ReducedModel, got {type(model).__name__}")
+    if not isinstance(tau, GroupMap) or not _same_group(tau.group, model.group):
+        raise ModelError(f"euler_poincare({model.name!r})", [
+            f"tau must be a GroupMap of {model.group.name} (derive.cayley(G), derive.expmap(G) or "
+            "derive.group_map(G, ...))"])
+    rule_name, b0, b1, order, symmetric = _rule_weights(rule)
+    G, m = model.group, model
+    h = sp.Symbol("h", positive=True)
+    xi, eta, nu = _col(m.xi), _col(m.eta), _col(m.nu)
+    nq = eta.rows
+    Q = m.shape.representation if m.shape else None
+
+    # Named functions: l and its partials, derivatives taken in CasADi at compile time.
+    slots = m.slots
+    fns = {"ell": NamedFunction(slots, m.lagrangian)}
+    for s in slots:
+        fns[f"dell_d{s}"] = NamedFunction(slots, sp.Derivative(m.lagrangian, s))
+    ell = sp.Function("ell", real=True)
+    dell = {s: sp.Function(f"dell_d{s}", real=True) for s in slots}
+
+    def partials(at: dict):
+        """(l, l_eta, l_nu, l_xi, [l_a per advected]) at the slot values ``at``."""
+        args = [at.get(s, s) for s in slots]
+        d = lambda syms: _col([dell[s](*args) for s in syms])  # noqa: E731
+        return ell(*args), d(m.eta), d(m.nu), d(m.xi), [d(a.symbols) for a in m.advected]
+
+    def subs(exprs, at):
+        return _col([e.xreplace(at) for e in exprs]) if exprs else None
+
+    T_plus, T_minus = tau(h * xi), tau(-h * xi)
+    adv_now = [_col(a.symbols) for a in m.advected]
+    adv_next = [a.representation(T_minus) * av for a, av in zip(m.advected, adv_now)]
+    eta_next = Q(T_minus) * (eta + h * nu) if Q else eta
+    nu_plus = Q(T_minus) * nu if Q else nu
+
+    node0 = {}
+    node1 = dict(zip(m.eta, eta_next)) | dict(zip(m.nu, nu_plus)) | \
+        {s: e for a, an in zip(m.advected, adv_next) for s, e in zip(a.symbols, an)}
+
+    def diamonds(l_eta, l_nu, l_a, at_eta, at_nu, at_a):
+        D = sp.zeros(G.dim, 1)
+        for a, la, av in zip(m.advected, l_a, at_a):
+            D += a.representation.diamond(la, av)
+        if Q:
+            D += Q.diamond(l_eta, at_eta) + Q.diamond(l_nu, at_nu)
+        return D
+
+    zero_g, zero_q = sp.zeros(G.dim, 1), sp.zeros(nq, 1)
+    Xi = zero_g
+    res_xi, mu_next_extra = zero_g, zero_g
+    res_eta, pi_next = zero_q, zero_q
+    u_syms = m.inputs
+    if b0 != 0:
+        _, A_eta, A_nu, A_xi, A_a = partials(node0)
+        DA = diamonds(A_eta, A_nu, A_a, eta, nu, adv_now)
+        TA = subs(m.torques, node0)
+        res_xi = res_xi - h * b0 * (DA + (TA if TA is not None else zero_g))
+        Xi = Xi + b0 * A_xi
+        if Q:
+            FA = subs(m.forces, node0)
+            res_eta = res_eta + h * b0 * (A_eta + (FA if FA is not None else zero_q)) - b0 * A_nu
+            pi_next = pi_next + b0 * Q.cotangent_lift(T_plus, A_nu)
+    if b1 != 0:
+        _, B_eta, B_nu, B_xi, B_a = partials(node1)
+        DB = diamonds(B_eta, B_nu, B_a, eta_next, nu_plus, adv_next)
+        TB = subs(m.torques, node1)
+        mu_next_extra = h * b1 * (DB + (TB if TB is not None else zero_g))
+        Xi = Xi + b1 * B_xi
+        if Q:
+            FB = subs(m.forces, node1)
+            res_eta = res_eta - b1 * Q.cotangent_lift(T_minus, B_nu)
+            pi_next = pi_next + b1 * (h * B_eta + B_nu + h * (FB if FB is not None else zero_q))
+
+    mu = _col([sp.Symbol(f"mu_{i + 1}", real=True) for i in range(G.dim)])
+    pi = _col([sp.Symbol(f"pi_{i + 1}", real=True) for i in range(nq)])
+    res_xi = tau.dtau_inv_dual(h * xi) * Xi + res_xi - mu
+    mu_next = tau.dtau_inv_dual(-h * xi) * Xi + mu_next_extra
+    if Q:
+        res_eta = res_eta + pi
+
+    # Group element: state holds its free entries; initial data the full matrix.
+    gsym = sp.Matrix(G.size, G.size, lambda i, j: sp.Symbol(f"g_{i + 1}_{j + 1}", real=True))
+    g_state = [gsym[i, j] for i, j in G.free_entries]
+    g = G.element(g_state)
+    g_next = G.free_of(g * T_plus)
+
+    an = m.algebra_name
+    state = [("g", g_state)] + [(a.name, a.symbols) for a in m.advected]
+    update = [("g", g_next)] + [(a.name, list(e)) for a, e in zip(m.advected, adv_next)]
+    if Q:
+        state.append(("eta", m.eta))
+        update.append(("eta", list(eta_next)))
+    state.append(("mu", list(mu)))
+    update.append(("mu", list(mu_next)))
+    if Q:
+        state.append(("pi", list(pi)))
+        update.append(("pi", list(pi_next)))
+    unknowns = [(an, m.xi)] + ([("nu", m.nu)] if Q else [])
+    residual = sp.Matrix.vstack(res_xi, res_eta) if Q else res_xi
+
+    # Initial data -> state: a_0 = g_0^{-1} . a_spatial; continuous Legendre transform.
+    g_inv0 = G.inverse(gsym)
+    a0 = [a.representation(g_inv0) * _col(a.spatial) for a in m.advected]
+    at0 = {s: e for a, av in zip(m.advected, a0) for s, e in zip(a.symbols, av)}
+    _, l_eta0, l_nu0, l_xi0, _ = partials(at0)
+    init = [("g", [gsym[i, j] for i, j in G.free_entries])] + [(a.name, list(av)) for a, av in zip(m.advected, a0)]
+    if Q:
+        init.append(("eta", m.eta))
+    init.append(("mu", list(l_xi0)))
+    if Q:
+        init.append(("pi", list(l_nu0)))
+    data = [("g", list(gsym)), (an, m.xi)] + ([("eta", m.eta), ("nu", m.nu)] if Q else [])
+
+    # Diagnostics at step k.
+    l0, A_eta, A_nu, A_xi, _ = partials(node0)
+    energy = (A_xi.T * xi)[0, 0] + ((A_nu.T * nu)[0, 0] if Q else 0) - l0
+    spatial = G.Ad(G.inverse(g)).T * tau.dtau_inv_dual(h * xi) * Xi
+    invariants = {"energy": sp.Matrix([energy]), "spatial_momentum": spatial}
+    defect = G.defect(g)
+    if defect.rows:
+        invariants["group_defect"] = defect
+    if Q:
+        invariants["position"] = Q(g) * eta
+    consistency = {f"group constraint g0 in {G.name}": sp.Matrix([*G.fixed_violation(gsym), *G.defect(gsym)])}
+
+    notes = (f"l^d_k = h [{b0} l(frame k) + {b1} l(frame k+1)], rule {rule_name}",
+             "mu, pi: incoming momenta (dtau^{-1}_{-h xi_{k-1}})^* Xi_{k-1} + ..., see derive._euler_poincare",
+             "mu_0 = dl/dxi, pi_0 = dl/dnu at the initial data (continuous Legendre transform)",
+             f"group difference map: {tau.name}")
+    return DiscreteEquations(
+        name=name or m.name,
+        scheme=f"euler_poincare[{tau.name}]",
+        reference="Ono, Fiori & Peng, arXiv:2501.12940; DESIGN.md §1.2",
+        rule=rule_name,
+        order=order,
+        h=h,
+        state=Blocks.from_pairs(state),
+        unknowns=Blocks.from_pairs(unknowns),
+        inputs=Blocks.of(u=u_syms) if u_syms else Blocks(),
+        params=m.params,
+        residual=residual,
+        update=Blocks.from_pairs(update),
+        invariants=invariants,
+        initial_data=Blocks.from_pairs(data),
+        initial_state=Blocks.from_pairs(init),
+        initial_guess=Blocks.from_pairs(unknowns),
+        warm_start=Blocks.from_pairs(unknowns),
+        consistency=consistency,
+        notes=notes,
+        functions=fns,
+    )

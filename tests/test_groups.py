@@ -1,0 +1,205 @@
+"""Matrix Lie groups, representations and group difference maps (derive._groups, derive._group_maps)."""
+import random
+
+import casadi as ca
+import numpy as np
+import pytest
+import sympy as sp
+
+import derive
+from derive import ModelError
+from derive._groups import hat3
+
+GROUPS = {"SO2": derive.SO2, "SO3": derive.SO3, "SE2": derive.SE2, "SE3": derive.SE3,
+          "R2": lambda: derive.Rn(2), "SO3xR3": lambda: derive.product(derive.SO3(), derive.Rn(3))}
+
+
+def _rand_rational(rng, n):
+    return [sp.Rational(rng.randint(-9, 9), rng.randint(1, 7)) for _ in range(n)]
+
+
+@pytest.mark.parametrize("name", GROUPS)
+def test_algebra_structure(name):
+    """hat/vee invert each other, ad is the bracket, Jacobi holds, Ad_g is an algebra automorphism."""
+    G = GROUPS[name]()
+    rng = random.Random(1)
+    x, y, z = (_rand_rational(rng, G.dim) for _ in range(3))
+    assert list(G.vee(G.hat(x))) == x
+    X, Y = G.hat(x), G.hat(y)
+    assert G.ad(x) * sp.Matrix(y) == G.vee(X * Y - Y * X)
+    jac = G.bracket(x, G.bracket(y, z)) + G.bracket(y, G.bracket(z, x)) + G.bracket(z, G.bracket(x, y))
+    assert jac == sp.zeros(G.dim, 1)
+    g = G.random_element(rng)
+    assert all(e == 0 for e in [*G.defect(g), *G.fixed_violation(g)])
+    assert G.inverse(g) * g == G.identity
+    Ad = G.Ad(g)
+    assert Ad * G.bracket(x, y) == G.bracket(Ad * sp.Matrix(x), Ad * sp.Matrix(y))
+
+
+def test_bad_bases_are_rejected():
+    with pytest.raises(ModelError, match="not form a Lie algebra"):
+        derive.MatrixGroup("bad", (sp.Matrix([[0, 1], [0, 0]]), sp.Matrix([[0, 0], [1, 0]])))
+    with pytest.raises(ModelError, match="linearly dependent"):
+        derive.MatrixGroup("dep", (sp.Matrix([[0, 1], [0, 0]]), sp.Matrix([[0, 2], [0, 0]])))
+    with pytest.raises(ModelError, match="square"):
+        derive.MatrixGroup("shape", (sp.Matrix([[0, 1], [0, 0]]), sp.Matrix([[0, 1, 0]])))
+
+
+def test_diamond_and_cotangent_lift_follow_the_definitions():
+    """SO(3) on R^3: kappa <> a = kappa x a; SE(3) standard: <kappa <> a, zeta> = -<kappa, zeta . a>;
+    <L*_g p, w> = <p, g . w>."""
+    G = derive.SO3()
+    k, a = sp.symbols("k1:4"), sp.symbols("a1:4")
+    assert G.standard().diamond(k, a) == hat3(k) * sp.Matrix(a)
+    H = derive.SE3()
+    rep = H.standard()
+    kap, x, zeta = sp.symbols("k1:5"), sp.symbols("x1:5"), sp.symbols("z1:7")
+    lhs = (rep.diamond(kap, x).T * sp.Matrix(zeta))[0]
+    rhs = -(sp.Matrix(kap).T * H.hat(zeta) * sp.Matrix(x))[0]
+    assert sp.expand(lhs - rhs) == 0
+    g = H.random_element(random.Random(3))
+    p, w = sp.symbols("p1:5"), sp.symbols("w1:5")
+    assert sp.expand((rep.cotangent_lift(g, p).T * sp.Matrix(w))[0] - (sp.Matrix(p).T * g * sp.Matrix(w))[0]) == 0
+
+
+def test_user_representation_by_matrices():
+    """A user representation: SO(3) acting on 3x3 matrices S by R S R^T (as R^9); the algebra matrices
+    are derived and checked; bad ones are rejected with the reason."""
+    G = derive.SO3()
+
+    def conj(g):
+        rows = []
+        for i in range(3):
+            for j in range(3):
+                rows.append([g[i, k] * g[j, l] for k in range(3) for l in range(3)])
+        return sp.Matrix(rows)
+
+    rep = derive.representation(G, conj, name="conjugation")
+    S = sp.Matrix(3, 3, sp.symbols("s1:10"))
+    zeta = sp.symbols("z1:4")
+    expected = hat3(zeta) * S - S * hat3(zeta)              # d/dt R S R^T = [zeta^, S]
+    assert (rep.act(zeta, list(S)) - sp.Matrix(list(expected))).applyfunc(sp.expand) == sp.zeros(9, 1)
+    with pytest.raises(ModelError, match="not a representation"):
+        derive.representation(G, lambda g: g.T)                  # an anti-homomorphism
+    with pytest.raises(ModelError, match="is not the identity"):
+        derive.representation(G, lambda g: 2 * g)
+    with pytest.raises(ModelError, match="differs from"):
+        derive.representation(G, lambda g: g, algebra=[-E for E in G.basis])
+
+
+def test_cayley_so3_dtau_inv_closed_form_and_generic_derivation():
+    """Derived dtau^{-1} of the SO(3) Cayley map = I - xi^/2 + xi xi^T/4; the generic derivation
+    (differentiate tau, invert) of the same map given as a user tau agrees symbolically."""
+    G = derive.SO3()
+    tau = derive.cayley(G)
+    x = sp.Matrix(tau.xi)
+    closed = sp.eye(3) - hat3(x) / 2 + x * x.T / 4
+    assert (tau.dtau_inv(x) - closed).applyfunc(sp.simplify) == sp.zeros(3, 3)
+    user = derive.group_map(G, lambda v: (sp.eye(3) - hat3(v) / 2).inv() * (sp.eye(3) + hat3(v) / 2), name="mycay")
+    assert (user.dtau_inv(x) - closed).applyfunc(sp.simplify) == sp.zeros(3, 3)
+    assert (user.dtau(x) * closed - sp.eye(3)).applyfunc(sp.simplify) == sp.zeros(3, 3)
+
+
+def test_cayley_se3_matches_kobilarov_marsden():
+    """SE(3) Cayley, xi = (omega, v): dcay^{-1} = [[I - w^/2 + w w^T/4, 0], [-(I - w^/2) v^/2, I - w^/2]]
+    (Kobilarov & Marsden, IEEE T-RO 2011, §IV); also equal to the generic derivation at rational points."""
+    G = derive.SE3()
+    tau = derive.cayley(G)
+    x = sp.Matrix(tau.xi)
+    w, v = x[:3, :], x[3:, :]
+    A = sp.eye(3) - hat3(w) / 2
+    km = sp.Matrix(sp.BlockMatrix([[A + w * w.T / 4, sp.zeros(3, 3)], [-A * hat3(v) / 2, A]]).as_explicit())
+    assert (tau.dtau_inv(x) - km).applyfunc(sp.expand) == sp.zeros(6, 6)
+    rng = random.Random(5)
+    from derive._group_maps import derive_dtau
+    for _ in range(2):
+        pt = dict(zip(tau.xi, _rand_rational(rng, 6)))
+        dtau = derive_dtau(G, tau.tau_matrix, tau.xi, at=pt).applyfunc(sp.nsimplify)
+        assert dtau.inv() - km.xreplace(pt) == sp.zeros(6, 6)
+
+
+def _numeric(expr_matrix, syms):
+    f = sp.lambdify([syms], expr_matrix, "numpy")
+    return lambda x: np.array(f(x), dtype=float)
+
+
+def _numeric_group(G):
+    """Numeric hat, vee (least squares on the basis) and Ad_g for group G."""
+    B = np.array([np.array(E, dtype=float).ravel() for E in G.basis]).T
+    hat = lambda x: (B @ x).reshape(G.size, G.size)  # noqa: E731
+    vee = lambda X: np.linalg.lstsq(B, X.ravel(), rcond=None)[0]  # noqa: E731
+    Ad = lambda g: np.array([vee(g @ hat(e) @ np.linalg.inv(g)) for e in np.eye(G.dim)]).T  # noqa: E731
+    return hat, vee, Ad
+
+
+@pytest.mark.parametrize("name", GROUPS)
+@pytest.mark.parametrize("kind", ["cayley", "exp"])
+def test_maps_against_finite_differences(name, kind):
+    """tau(0) = e, tau(-x) tau(x) = e, tau(x) in G, dtau^{-1} = inverse of the finite-difference
+    right-trivialised tangent, and dtau^{-1}_x Ad_{tau(x)} = dtau^{-1}_{-x}, at random points on both
+    sides of the Taylor branch (theta^2 < 1) of the exponential."""
+    G = GROUPS[name]()
+    tau = derive.cayley(G) if kind == "cayley" else derive.expmap(G)
+    T, Di = _numeric(tau.tau_matrix, tau.xi), _numeric(tau.dtau_inv_matrix, tau.xi)
+    hat, vee, Ad = _numeric_group(G)
+    assert np.array_equal(T(np.zeros(G.dim)), np.eye(G.size))
+    assert np.all(np.isfinite(Di(np.zeros(G.dim))))
+    rng = np.random.default_rng(11)
+    m = sp.symbols(f"m0:{G.size**2}")
+    defect = _numeric(G.defect(sp.Matrix(G.size, G.size, m)), m)
+    for scale in (0.3, 1.5):
+        x = rng.normal(size=G.dim) * scale
+        Tx = T(x)
+        assert np.abs(T(-x) @ Tx - np.eye(G.size)).max() < 1e-14
+        dfx = defect(Tx.ravel())
+        assert dfx.size == 0 or np.abs(dfx).max() < 1e-14
+        d = 1e-6
+        cols = [vee((T(x + d * e) - T(x - d * e)) / (2 * d) @ T(-x)) for e in np.eye(G.dim)]
+        D = np.array(cols).T
+        assert np.abs(np.linalg.inv(D) - Di(x)).max() < 1e-8
+        assert np.abs(Di(x) @ Ad(Tx) - Di(-x)).max() < 1e-13
+
+
+@pytest.mark.parametrize("name", ["SO3", "SE2", "SE3"])
+def test_exp_is_finite_at_zero_in_generated_code(name):
+    """The compiled exponential and dexp^{-1} (Piecewise Taylor branch) are finite at xi = 0 with
+    finite Jacobians, and continuous across the branch switch theta^2 = 1."""
+    G = GROUPS[name]()
+    tau = derive.expmap(G)
+    x = ca.SX.sym("x", G.dim)
+    from solvers import Translator
+    T = Translator({s: x[i] for i, s in enumerate(tau.xi)})
+    out = ca.vertcat(T(list(tau.tau_matrix)), T(list(tau.dtau_inv_matrix)))
+    f = ca.Function("f", [x], [out, ca.jacobian(out, x)])
+    val, jac = (np.asarray(o) for o in f(np.zeros(G.dim)))
+    assert np.all(np.isfinite(val)) and np.all(np.isfinite(jac))
+    direction = np.zeros(G.dim)
+    direction[0] = 1.0
+    if G.dim > 3:
+        direction[4] = 0.7
+    below = np.asarray(f((1 - 1e-9) * direction)[0])
+    above = np.asarray(f((1 + 1e-9) * direction)[0])
+    assert np.abs(below - above).max() < 1e-8
+
+
+def test_user_map_accepted_and_derived():
+    """A user tau for SO(2) (the rotation matrix) is accepted; its derived dtau^{-1} is 1."""
+    G = derive.SO2()
+    w = sp.Symbol("w", real=True)
+    tau = derive.group_map(G, sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]]), [w], name="rot")
+    assert tau.dtau_inv([w]) == sp.Matrix([[1]])
+
+
+def test_bad_user_maps_are_rejected():
+    G = derive.SO3()
+    with pytest.raises(ModelError, match=r"tau\(0\) = .* is not the identity"):
+        derive.group_map(G, lambda v: 2 * sp.eye(3) + hat3(v), name="shifted")
+    with pytest.raises(ModelError, match=r"tau\(-xi\) tau\(xi\) != e"):
+        derive.group_map(G, lambda v: sp.eye(3) + hat3(v) + hat3(v) ** 2, name="notinverse")
+    with pytest.raises(ModelError, match="shape"):
+        derive.group_map(G, lambda v: sp.eye(2), name="small")
+    with pytest.raises(ModelError, match="algebra symbols"):
+        derive.group_map(G, sp.eye(3), sp.symbols("a b"))
+    # tau(-x) tau(x) = e and tau(0) = e, but tau(x) is a scaling, not a rotation.
+    with pytest.raises(ModelError, match="not in SO3"):
+        derive.group_map(G, lambda v: sp.diag(sp.exp(v[0]), sp.exp(-v[0]), 1), name="scaling")
