@@ -52,6 +52,8 @@ class Trajectory:
         max |residual| reached at each step.
     invariants : dict name -> ndarray (N,) or (N, size), evaluated at each step
     params : dict
+    extra : dict
+        C backend: ``newton_iterations`` and the ``tolerance`` applied at each step.
     """
 
     t: np.ndarray
@@ -110,7 +112,7 @@ class Simulator:
             f = getattr(library.cdll, f"{self.eqs.name}_run")
             f.restype = ctypes.c_longlong
             f.argtypes = [ctypes.c_longlong, _D, _D, _D, _D, ctypes.c_double, ctypes.c_double, ctypes.c_longlong,
-                          _D, _D, _D, _D, ctypes.POINTER(ctypes.c_longlong)]
+                          _D, _D, _D, _D, ctypes.POINTER(ctypes.c_longlong), _D]
             self._run_c = f
             self.step = library.external(f"{self.eqs.name}_step")
             self.init = library.external(f"{self.eqs.name}_init")
@@ -120,6 +122,7 @@ class Simulator:
             self.step, self.init = functions.step, functions.init
             self.residual, self.jacobian = functions.residual, functions.jacobian
         self._chunks: dict[int, ca.Function] = {}
+        self._last: dict[str, np.ndarray] = {}
         self._linearization: ca.Function | None = None
 
     def __repr__(self) -> str:
@@ -242,6 +245,7 @@ class Simulator:
         else:
             x0, zg0 = self._initial(initial, p, h, check_initial)
         U = self._inputs(u, steps)
+        self._last = {}
         t0 = time.perf_counter()
         X, Z, R, INV, fail = (self._run_compiled if self._run_c else self._run_vm)(x0, zg0, U, p, h, steps)
         wall = time.perf_counter() - t0
@@ -252,7 +256,8 @@ class Simulator:
                 what = ("is not finite: the Newton system is singular (e.g. dependent or degenerate "
                         "constraints, a singular mass matrix) or the dynamics overflowed")
             else:
-                what = f"{r:.3e} is above tol = {self.tol:.1e} after {self.functions.max_iter} iterations"
+                limit = self._last.get("tolerance", np.full(fail + 1, self.tol))[fail]
+                what = f"{r:.3e} is above tol = {limit:.1e} after {self.functions.max_iter} iterations"
             raise SolverError(
                 f"{self.eqs.name}: Newton failed at step {fail} (t = {fail * h:.6g}): the residual {what}. "
                 "Try a smaller h, a looser tol (solvers.compile(eqs, tol=...)), or check the parameters "
@@ -301,14 +306,15 @@ class Simulator:
         R = np.empty(steps)
         INV = np.empty((steps, s["inv"]))
         NIT = np.empty(steps, dtype=np.int64)
+        TOL = np.empty(steps)
         ptr = lambda a: np.ascontiguousarray(a, dtype=float).ctypes.data_as(_D)  # noqa: E731
         x0c, zgc, Uc, pc = (np.ascontiguousarray(a, dtype=float) for a in (x0, zg0, U, p))
         fail = self._run_c(steps, ptr(x0c), ptr(zgc), ptr(Uc) if Uc.size else ptr(np.zeros(1)),
                            ptr(pc) if pc.size else ptr(np.zeros(1)), h, self.tol, self.functions.max_iter,
                            X.ctypes.data_as(_D), Z.ctypes.data_as(_D), R.ctypes.data_as(_D),
                            INV.ctypes.data_as(_D) if INV.size else ptr(np.zeros(1)),
-                           NIT.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)))
-        self._last_iterations = NIT
+                           NIT.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)), TOL.ctypes.data_as(_D))
+        self._last = {"newton_iterations": NIT, "tolerance": TOL}
         if fail == -2:
             raise MemoryError("the compiled driver could not allocate its work arrays")
         return X, Z, R, INV, int(fail)
@@ -361,7 +367,7 @@ class Simulator:
             t=h * np.arange(n + 1), h=h, states=split(X, e.state.sizes, n + 1),
             unknowns=split(Z, e.unknowns.sizes, n), inputs=split(U, e.inputs.sizes, n), residual=R[:n].copy(),
             invariants=inv, params=dict(zip(map(str, e.params), p)), tol=self.tol, backend=self.backend,
-            wall_time=wall)
+            wall_time=wall, extra={k: v[:n].copy() for k, v in self._last.items()})
 
     # -- local analysis ------------------------------------------------------------------------
     def step_map(self, x, u, params, h, zg=None):
@@ -408,7 +414,11 @@ def compile(eqs: DiscreteEquations, *, backend: str = "c", tol: float = 1e-12, m
         'c' generates C through CasADi and compiles it (error if there is no compiler); 'vm' uses
         CasADi's virtual machine; 'auto' tries C and falls back to the VM with a warning.
     tol : float
-        Newton stops only when max|residual| <= tol; every step is checked against it.
+        Newton stops only when max|residual| <= tol; every step is checked against it. If tol is
+        below what round-off allows (large states, small steps), the C driver accepts a step whose
+        Newton iteration stagnates below the residual's round-off level
+        16 eps |J|_inf max(1, |z|_inf); the tolerance applied at each step is in
+        ``traj.extra["tolerance"]``, the Newton iterations in ``traj.extra["newton_iterations"]``.
     max_iter : int
         Newton iterations per step before the step is declared failed.
     directory : path, optional
@@ -485,7 +495,7 @@ def manifest(eqs: DiscreteEquations, f: StepFunctions) -> dict:
             "d (initial data)": {k: [str(s) for s in v] for k, v in eqs.initial_data},
             "inv (invariants)": f.invariant_sizes,
         },
-        "driver": f"long long {eqs.name}_run(n, x0, zg0, U, P, h, tol, max_iter, X, Z, R, INV, NIT): "
+        "driver": f"long long {eqs.name}_run(n, x0, zg0, U, P, h, tol, max_iter, X, Z, R, INV, NIT, TOL): "
                   "-1 on success, else the first failed step",
     }
 

@@ -106,7 +106,7 @@ MAIN_C = r"""
 #include "double_pendulum.h"
 long long double_pendulum_run(long long n, const double* x0, const double* zg0, const double* U,
                               const double* P, double h, double tol, long long max_iter,
-                              double* X, double* Z, double* R, double* INV, long long* NIT);
+                              double* X, double* Z, double* R, double* INV, long long* NIT, double* TOL);
 int main(void) {
   const long long n = 1000;
   double d[4] = {1.0, 0.5, 0.0, 0.0};            /* q0, v0 */
@@ -127,7 +127,8 @@ int main(void) {
   double* R = malloc(sizeof(double) * n);
   double* INV = malloc(sizeof(double) * n * 1);
   long long* NIT = malloc(sizeof(long long) * n);
-  long long fail = double_pendulum_run(n, x0, zg0, NULL, P, h, 1e-12, 50, X, Z, R, INV, NIT);
+  double* TOL = malloc(sizeof(double) * n);
+  long long fail = double_pendulum_run(n, x0, zg0, NULL, P, h, 1e-12, 50, X, Z, R, INV, NIT, TOL);
   if (fail != -1) { fprintf(stderr, "failed at step %lld\n", fail); return 1; }
   for (long long k = 0; k <= n; ++k) printf("%.17g %.17g %.17g %.17g\n", X[4*k], X[4*k+1], X[4*k+2], X[4*k+3]);
   return 0;
@@ -173,3 +174,19 @@ def test_run_function_and_batch_match_compiled_runs():
         X = np.asarray(run200(x0, zg0, np.zeros((0, 200)), p, 0.01)[0])
         assert np.abs(X.T[:, :2] - tr["q"][1:]).max() <= 1e-12
     assert np.abs(batch[0]["q"][-1] - batch[1]["q"][-1]).max() > 1e-2
+
+
+def test_unreachable_tolerance_is_accepted_at_round_off_and_reported():
+    """tol below round-off: the C driver accepts a stagnated Newton iterate below the residual's
+    round-off level and reports the level it accepted; the VM backend (fast_newton) refuses."""
+    ex = derive.models.double_pendulum()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    kw = dict(q0=[1.0, 0.5], v0=[0.0, 0.0], h=0.01, steps=500, params=ex.params)
+    tr = solvers.compile(eqs, tol=1e-17).run(**kw)
+    tol_used = tr.extra["tolerance"]
+    assert (tol_used > 1e-17).any() and tol_used.max() < 1e-12
+    assert np.all(tr.residual <= tol_used)
+    ref = solvers.compile(eqs, tol=5e-14).run(**kw)   # ~5e-14 per step accumulates over 500 steps
+    assert np.abs(tr["q"] - ref["q"]).max() < 2e-12
+    with pytest.raises(solvers.SolverError, match="above tol = 1.0e-17"):
+        solvers.compile(eqs, tol=1e-17, backend="vm").run(**kw)
