@@ -10,6 +10,7 @@ from __future__ import annotations
 import platform
 import tempfile
 import time
+import warnings
 
 import numpy as np
 import sympy as sp
@@ -32,6 +33,7 @@ def python_fsolve_loop(eqs, x0, z0, params, steps):
     p = [params[s] for s in ex.params]
     x, zk = list(x0), np.array(z0)
     nq = len(ex.state["q"])
+    warnings.filterwarnings("ignore", "The iteration is not making good progress")  # fsolve near xtol
     t0 = time.perf_counter()
     for _ in range(steps):
         zk = fsolve(lambda zz: r(*zz, *x, *p, H), zk, fprime=lambda zz: np.array(J(*zz, *x, *p, H), float), xtol=1e-12)

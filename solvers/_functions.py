@@ -80,7 +80,8 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
     step_env = bind(eqs.state.flat(), x) | bind(eqs.unknowns.flat(), z) | bind(eqs.inputs.flat(), u) \
         | bind(eqs.params, p) | {eqs.h: h}
     T = Translator(step_env, eqs.functions)
-    r = T(eqs.residual)
+    # ca.cse merges the common subexpressions that sympy's flattening of sums duplicated
+    r = ca.cse(T(eqs.residual))
     x_next = T(eqs.update.flat())
     inv_exprs = [e for m in eqs.invariants.values() for e in m]
     inv = T(inv_exprs)
@@ -94,7 +95,7 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
 
     args, names = [z, x, u, p, h], ["z", "x", "u", "p", "h"]
     residual = ca.Function(f"{name}_residual", args, [r], names, ["r"])
-    jacobian = ca.Function(f"{name}_jacobian", args, [ca.densify(ca.jacobian(r, z))], names, ["drdz"])
+    jacobian = ca.Function(f"{name}_jacobian", args, [ca.cse(ca.densify(ca.jacobian(r, z)))], names, ["drdz"])
     update = ca.Function(f"{name}_update", args, [x_next], names, ["x_next"])
     invariants = ca.Function(f"{name}_invariants", args, [inv], names, ["inv"])
     warm_f = ca.Function(f"{name}_warm", args, [warm], names, ["zg_next"])

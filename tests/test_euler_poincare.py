@@ -77,7 +77,8 @@ def _no_drift(E):
 
 def test_free_rigid_body_conservation(rigid_body_run):
     """10^5 steps: R_k orthogonal to 1e-12; spatial momentum R_k (dtau^{-1}_{h w_k})^T J w_k constant to
-    1e-12 relative (Newton tol 1e-14); energy error bounded with no drift."""
+    ~1e-12 relative (Newton tol 1e-14; asserted below 3e-12, see the measurement below); energy error
+    bounded with no drift."""
     tr, ex, _ = rigid_body_run
     assert tr.steps == 100_000 and tr.max_residual <= 1e-14
     R = tr["g"].reshape(-1, 3, 3)

@@ -106,7 +106,7 @@ int double_pendulum_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define double_pendulum_step_SZ_ARG 15
 #define double_pendulum_step_SZ_RES 8
 #define double_pendulum_step_SZ_IW 0
-#define double_pendulum_step_SZ_W 74
+#define double_pendulum_step_SZ_W 69
 int double_pendulum_update(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int double_pendulum_update_checkout(void);
 void double_pendulum_update_release(int mem);

@@ -5,6 +5,10 @@
 #include <string.h>
 #include "double_pendulum.h"
 
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize ("O3")   /* vectorise the small dense LU loops (the generated code stays -O2) */
+#endif
+
 #define NX 4
 #define NZ 2
 #define NU 0
@@ -12,20 +16,24 @@
 
 typedef int (*dmech_fn)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);
 
-/* LU factorisation with partial pivoting of A (column-major NZ x NZ) in place; 0 if singular. */
+/* LU factorisation with partial pivoting of A (column-major NZ x NZ) in place, LAPACK-style
+   (whole rows swapped); 0 if singular. Inner loops run down columns (contiguous). */
 static int double_pendulum_lu_factor(double* A, int* piv) {
   int i, j, k;
   for (k = 0; k < NZ; ++k) {
-    double amax = 0.0, t;
+    double amax = 0.0, t, inv;
     int p = k;
     for (i = k; i < NZ; ++i) if (fabs(A[i + k * NZ]) > amax) { amax = fabs(A[i + k * NZ]); p = i; }
     if (!(amax > 0.0)) return 0;
     piv[k] = p;
     if (p != k) for (j = 0; j < NZ; ++j) { t = A[k + j * NZ]; A[k + j * NZ] = A[p + j * NZ]; A[p + j * NZ] = t; }
-    for (i = k + 1; i < NZ; ++i) {
-      double l = A[i + k * NZ] / A[k + k * NZ];
-      A[i + k * NZ] = l;
-      for (j = k + 1; j < NZ; ++j) A[i + j * NZ] -= l * A[k + j * NZ];
+    inv = 1.0 / A[k + k * NZ];
+    for (i = k + 1; i < NZ; ++i) A[i + k * NZ] *= inv;
+    for (j = k + 1; j < NZ; ++j) {
+      double akj = A[k + j * NZ];
+      double* Aj = A + j * NZ;
+      const double* Ak = A + k * NZ;
+      for (i = k + 1; i < NZ; ++i) Aj[i] -= Ak[i] * akj;
     }
   }
   return 1;
@@ -34,13 +42,15 @@ static int double_pendulum_lu_factor(double* A, int* piv) {
 /* Solve with the factors of double_pendulum_lu_factor; b is overwritten by the solution. */
 static void double_pendulum_lu_solve(const double* A, const int* piv, double* b) {
   int i, j;
-  for (i = 0; i < NZ; ++i) {
-    double t = b[piv[i]]; b[piv[i]] = b[i]; b[i] = t;
-    for (j = 0; j < i; ++j) b[i] -= A[i + j * NZ] * b[j];
+  for (i = 0; i < NZ; ++i) { double t = b[piv[i]]; b[piv[i]] = b[i]; b[i] = t; }
+  for (j = 0; j < NZ; ++j) {
+    const double* Aj = A + j * NZ;
+    for (i = j + 1; i < NZ; ++i) b[i] -= Aj[i] * b[j];
   }
-  for (i = NZ - 1; i >= 0; --i) {
-    for (j = i + 1; j < NZ; ++j) b[i] -= A[i + j * NZ] * b[j];
-    b[i] /= A[i + i * NZ];
+  for (j = NZ - 1; j >= 0; --j) {
+    const double* Aj = A + j * NZ;
+    b[j] /= Aj[j];
+    for (i = 0; i < j; ++i) b[i] -= Aj[i] * b[j];
   }
 }
 
