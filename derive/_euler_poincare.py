@@ -25,7 +25,6 @@ diamonds and L* all come from the group map and the representations.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
 
 import sympy as sp
 

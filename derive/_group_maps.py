@@ -192,7 +192,6 @@ def _dexp_inv_coefficients(m: int, s: sp.Expr) -> list[sp.Expr]:
     f(z) = z/(e^z - 1), by Hermite interpolation of F(w) = sum_k F_k w^k (F_k = B_{2k}/(2k)!) at
     w = 0 (once) and w = -theta^2 (m times); s = theta^2."""
     F = [sp.bernoulli(2 * k) / sp.factorial(2 * k) for k in range(_TERMS + 3)]
-    w = -s
     t = sp.Symbol("theta", positive=True)
     phi = t / 2 * sp.cos(t / 2) / sp.sin(t / 2)      # F(-theta^2) = (theta/2) cot(theta/2)
     if m == 1:   # a1 = (F(w) - 1)/w

@@ -11,7 +11,6 @@ The numerics (orbit family, period function, Melnikov functions, verdicts) live 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 import sympy as sp

@@ -148,7 +148,6 @@ class Model:
         if dup:
             problems.append(f"symbols used in more than one role (q, v, params, inputs): {dup}")
 
-        declared = set(all_syms)
         qset, vset, uset = set(q), set(v), set(self.inputs)
 
         def undeclared(expr, where, allowed):

@@ -22,10 +22,9 @@ x^alpha(-tau*/nu) + O(eps) at t = 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Mapping
 
-import casadi as ca
 import numpy as np
 import sympy as sp
 

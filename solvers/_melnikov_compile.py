@@ -22,7 +22,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import sympy as sp
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
 from ._codegen import Library, build_library
@@ -127,7 +126,7 @@ def build_melnikov_functions(model, *, steps: int = 400, shoot_steps: int = 1600
     # -- the orbit right-hand side in the flow angle ------------------------------------------
     ny = 9 + 2 * len(orders)
     y = ca.SX.sym("y", ny)
-    xc, e, sig, nu = ca.SX.sym("xc", 2), ca.SX.sym("e", 2), ca.SX.sym("sigma"), ca.SX.sym("nu")
+    xc, sig, nu = ca.SX.sym("xc", 2), ca.SX.sym("sigma"), ca.SX.sym("nu")
     xs, t, dxs = y[0:2], y[2], y[3:5]
     sub = lambda expr: ca.substitute(expr, x, xs)  # noqa: E731
     gH = sub(grad)

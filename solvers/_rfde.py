@@ -34,6 +34,7 @@ from derive._model import ModelError
 from derive._rfde import History, LinearRFDE, _integrability_problem, _split, breakpoints
 
 from ._codegen import build_library
+from ._params import bind_params
 from ._translate import Translator
 
 __all__ = ["RFDESolver", "RFDESolution", "FundamentalMatrix", "compile_rfde", "solve_rfde",
@@ -85,22 +86,8 @@ def collocation(s: int) -> Collocation:
 
 # -- binding parameter values -----------------------------------------------------------------------
 def _bind(model: LinearRFDE, params: Mapping | None) -> tuple[dict, np.ndarray]:
-    by_name = {str(k): v for k, v in dict(params or {}).items()}
-    names = [str(p) for p in model.params]
-    missing = [n for n in names if n not in by_name]
-    unknown = [n for n in by_name if n not in names]
+    by_name, vec = bind_params(model.params, params, repr(model.name))
     problems = []
-    if missing:
-        problems.append(f"missing values for parameters {missing}")
-    if unknown:
-        problems.append(f"unknown parameters {unknown} (the model's are {names})")
-    if not problems:
-        vec = np.array([float(by_name[n]) for n in names], dtype=float)
-        bad = [n for n, x in zip(names, vec) if not math.isfinite(x)]
-        if bad:
-            problems.append(f"non-finite values for {bad}")
-    if problems:
-        raise ModelError(f"params for {model.name!r}", problems)
     # floats become the rationals of their shortest repr (0.1 -> 1/10): exact alignment checks, and
     # much faster than nsimplify
     values = {p: sp.Rational(repr(float(by_name[str(p)]))) if isinstance(by_name[str(p)], (float, np.floating))

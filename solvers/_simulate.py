@@ -20,9 +20,10 @@ import numpy as np
 
 from derive import DiscreteEquations
 
-from ._codegen import DEFAULT_CFLAGS, CompileError, Library, build_library, find_compiler, warn_fallback
+from ._codegen import DEFAULT_CFLAGS, Library, build_library, find_compiler, warn_fallback
 from ._driver import driver_source
 from ._functions import StepFunctions, build_functions
+from ._params import bind_params
 
 __all__ = ["compile", "export_c", "Simulator", "Trajectory", "SolverError", "driver_source"]
 
@@ -132,23 +133,7 @@ class Simulator:
     # -- argument handling ---------------------------------------------------------------------
     def param_vector(self, params: Mapping | None) -> np.ndarray:
         """Parameter values in the equations' order; keys are Symbols or their names."""
-        params = dict(params or {})
-        by_name = {str(k): v for k, v in params.items()}
-        names = [str(s) for s in self.eqs.params]
-        missing = [n for n in names if n not in by_name]
-        unknown = [n for n in by_name if n not in names]
-        problems = []
-        if missing:
-            problems.append(f"missing values for parameters {missing}")
-        if unknown:
-            problems.append(f"unknown parameters {unknown} (the model's are {names})")
-        if problems:
-            raise ValueError("params: " + "; ".join(problems))
-        vec = np.array([float(by_name[n]) for n in names], dtype=float)
-        if not np.all(np.isfinite(vec)):
-            bad = [n for n, x in zip(names, vec) if not math.isfinite(x)]
-            raise ValueError(f"params: non-finite values for {bad}")
-        return vec
+        return bind_params(self.eqs.params, params, repr(self.eqs.name))[1]
 
     def _initial(self, initial: Mapping[str, object], p: np.ndarray, h: float, check: bool):
         names = self.eqs.initial_data.names

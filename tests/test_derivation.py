@@ -80,7 +80,6 @@ def test_gauss2_matches_direct_construction_at_random_points():
 @pytest.mark.parametrize("name", ["midpoint", "trapezoid", "left", "right", "gauss1", "gauss2", "gauss3"])
 def test_rule_data(name):
     rule = get_rule(name)
-    x = sp.Symbol("x")
     # quadrature exact for polynomials up to degree order-1 (Gauss: 2s-1); at least degree 0/1
     exact_to = {"left": 0, "right": 0, "midpoint": 1, "trapezoid": 1}.get(name, rule.order - 1)
     for k in range(exact_to + 1):

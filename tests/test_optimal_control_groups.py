@@ -3,7 +3,6 @@ state-and-unknowns transcription: satellite reorientation and the underwater veh
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 import derive
 import solvers
