@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -248,6 +249,13 @@ class Simulator:
                 "Try a smaller h, a looser tol (solvers.compile(eqs, tol=...)), or check the parameters "
                 "and initial data.",
                 step=fail, trajectory=traj)
+        applied = traj.extra.get("tolerance")
+        if applied is not None and applied.size and applied.max() > self.tol:
+            warnings.warn(
+                f"{self.eqs.name}: tol = {self.tol:.1e} is below the round-off level of the residual at "
+                f"{int((applied > self.tol).sum())} of {traj.steps} steps; they were accepted where Newton "
+                f"stagnated, at residuals up to {applied.max():.1e} (per step: traj.extra['tolerance']). "
+                "Compile with a tol above that level to silence this.", RuntimeWarning, stacklevel=2)
         return traj
 
     def run_batch(self, *, h: float, steps: int, params: Mapping | None = None, u=None,
@@ -402,7 +410,7 @@ def compile(eqs: DiscreteEquations, *, backend: str = "c", tol: float = 1e-12, m
         Newton stops only when max|residual| <= tol; every step is checked against it. If tol is
         below what round-off allows (large states, small steps), the C driver accepts a step whose
         Newton iteration stagnates below the residual's round-off level
-        16 eps |J|_inf max(1, |z|_inf); the tolerance applied at each step is in
+        16 eps |J|_inf max(1, |z|_inf) and ``run`` warns; the tolerance applied at each step is in
         ``traj.extra["tolerance"]``, the Newton iterations in ``traj.extra["newton_iterations"]``.
     max_iter : int
         Newton iterations per step before the step is declared failed.

@@ -182,7 +182,8 @@ def test_unreachable_tolerance_is_accepted_at_round_off_and_reported():
     ex = derive.models.double_pendulum()
     eqs = derive.euler_lagrange(ex.model, "midpoint")
     kw = dict(q0=[1.0, 0.5], v0=[0.0, 0.0], h=0.01, steps=500, params=ex.params)
-    tr = solvers.compile(eqs, tol=1e-17).run(**kw)
+    with pytest.warns(RuntimeWarning, match="below the round-off level of the residual"):
+        tr = solvers.compile(eqs, tol=1e-17).run(**kw)
     tol_used = tr.extra["tolerance"]
     assert (tol_used > 1e-17).any() and tol_used.max() < 1e-12
     assert np.all(tr.residual <= tol_used)
