@@ -168,6 +168,18 @@ class Simulator:
                         "check_initial=False to start from them anyway.")
         return x0, zg0
 
+    def _state_vector(self, state0: Mapping[str, object]) -> np.ndarray:
+        sizes = self.eqs.state.sizes
+        if set(state0) != set(sizes):
+            raise ValueError(f"state0 must give exactly the state blocks {list(sizes)}, got {list(state0)}")
+        parts = []
+        for n, size in sizes.items():
+            a = np.asarray(state0[n], dtype=float).reshape(-1)
+            if a.size != size or not np.all(np.isfinite(a)):
+                raise ValueError(f"state0[{n!r}] must hold {size} finite numbers, got {a}")
+            parts.append(a)
+        return np.concatenate(parts)
+
     def _inputs(self, u, steps: int) -> np.ndarray:
         nu = self._sizes["u"]
         if nu == 0:
@@ -224,10 +236,10 @@ class Simulator:
         if state0 is not None:
             if initial:
                 raise ValueError("give either state0= or initial data, not both")
-            x0 = np.concatenate([np.asarray(state0[n], dtype=float).reshape(-1) for n in self.eqs.state.names])
+            x0 = self._state_vector(state0)
             _, zg0 = self._initial({f"{n}0": np.zeros(s) for n, s in self.eqs.initial_data.sizes.items()},
                                    p, h, check=False)
-            zg0 = self._guess_from_state(x0, zg0)
+            zg0 = self._guess_from_state(x0, np.nan_to_num(zg0, nan=0.0, posinf=0.0, neginf=0.0))
         else:
             x0, zg0 = self._initial(initial, p, h, check_initial)
         U = self._inputs(u, steps)

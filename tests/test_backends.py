@@ -191,3 +191,14 @@ def test_unreachable_tolerance_is_accepted_at_round_off_and_reported():
     assert np.abs(tr["q"] - ref["q"]).max() < 2e-12
     with pytest.raises(solvers.SolverError, match="above tol = 1.0e-17"):
         solvers.compile(eqs, tol=1e-17, backend="vm").run(**kw)
+
+
+def test_restart_from_a_state_continues_the_trajectory():
+    ex = derive.models.double_pendulum()
+    sim = solvers.compile(derive.euler_lagrange(ex.model, "midpoint"))
+    full = sim.run(q0=[1.0, 0.5], v0=[0.0, 0.0], h=0.01, steps=400, params=ex.params)
+    k = 150
+    rest = sim.run(state0={"q": full["q"][k], "p": full["p"][k]}, h=0.01, steps=400 - k, params=ex.params)
+    assert np.abs(rest["q"] - full["q"][k:]).max() < 1e-11
+    with pytest.raises(ValueError, match=r"state0 must give exactly the state blocks \['q', 'p'\]"):
+        sim.run(state0={"q": [0, 0]}, h=0.01, steps=10, params=ex.params)
