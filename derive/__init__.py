@@ -7,6 +7,11 @@ Public API::
     DiscreteEquations, Blocks
     euler_lagrange, lagrange_dalembert
     discrete_lagrangian
+    SO2, SO3, SE2, SE3, Rn, product, representation, cayley, expmap, group_map   Lie groups
+    ReducedModel, Advected, Shape, euler_poincare                                 discrete Euler–Poincaré
+    lagrange_dirac, dirac_principle                                               (±) Lagrange–Dirac
+    PlanarHamiltonian, FourierModes                                               Melnikov analysis
+    LinearRFDE, History, method_of_steps                                          delay equations
     models            ready-made example systems
 """
 from ._model import Model, ModelError, coordinates, inputs

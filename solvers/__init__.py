@@ -9,6 +9,10 @@ Public API::
     build_functions, StepFunctions    the CasADi Functions behind a Simulator
     Translator                        sympy -> CasADi SX
     build_library, generate_c         C generation and the compile cache
+    TrajectoryProblem, tracking_lqr   DMOC trajectory optimisation (Ipopt) and LQR tracking
+    melnikov                          Melnikov analysis of a PlanarHamiltonian
+    solve_rfde, fundamental_matrix, voc_pointwise, voc_mp, characteristic_roots,
+    stability, stability_chart        linear delay equations
 """
 from ._codegen import CompileError, Library, build_library, default_cache_dir, find_compiler, generate_c
 from ._functions import StepFunctions, build_functions
