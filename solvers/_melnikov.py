@@ -170,7 +170,8 @@ def melnikov(model: PlanarHamiltonian, params: Mapping[sp.Symbol, float] | None 
         alpha = H on the orbit, or alpha = r where the orbit crosses the section.
     alpha_range : (float, float), optional
         The part of the family to analyse. Default: from the centre to the separatrix (minus
-        1e-3 of the range, more if needed to keep the period error estimate below 1e-11);
+        1e-3 of the range, more if needed to keep the period error estimate below 1e-12, the
+        accuracy the resonances are solved to);
         required when no saddle level is found within ``radius``.
     radius : float
         How far from the centre to look for the end of the family.
@@ -328,7 +329,8 @@ class MelnikovAnalysis:
                 raise MelnikovError(f"{self.end.note}; give alpha_range=(a1, a2) inside {full} "
                                     f"({self.parameter} of closed orbits around the centre)")
             # stop short of the separatrix where T -> infinity: back off until the period error
-            # estimate (N vs 2N steps) is below 1e-11
+            # estimate (N vs 2N steps) is below 1e-12 (the resonances are
+            # solved to 1e-12 relative in T, issue 6 point 3)
             d = full[1] - full[0]
             lo = full[0] + 1e-4 * d
             for k in range(12):
@@ -339,7 +341,7 @@ class MelnikovAnalysis:
                 else:
                     edge = hi
                 self.alpha_range = (lo, hi)
-                if self.period_error(edge)[0] <= 1e-11:
+                if self.period_error(edge)[0] <= 1e-12:
                     break
             return (lo, hi)
         a1, a2 = map(float, alpha_range)
@@ -599,10 +601,17 @@ class MelnikovAnalysis:
     def verdict(self, l_max: int = 20, m_max: int = 20, tol: float = 1e-10) -> Verdict:
         """Apply the theorem of DESIGN.md 1.4 and say what was verified and how.
 
-        Periodic g: for every resonance l/m found (l <= l_max, m <= m_max) with M^{m/l} not constant
-        in tau and T' != 0 there, alpha_{l/m} is an accumulation point of the resonance set (T is
-        locally monotone, rationals are dense), so the system is not Bogoyavlenskij-integrable near
-        x^{alpha_{l/m}}. Autonomous g: M(alpha*) != 0 at an alpha* with T'(alpha*) != 0.
+        Periodic g: the theorem needs an alpha* in the family that is an accumulation point of
+        resonances on which M^{m/l} is not constant (DESIGN.md 1.4: "not constant in tau on the
+        resonances near alpha*"). One resonance with non-constant M^{m/l} is not enough: every
+        resonant alpha with T' != 0 is an accumulation point of the whole resonance set, but the
+        resonances accumulating there have large m. When g is a trigonometric polynomial of degree
+        K in theta, M^{m/l} is constant for every m that divides no mode j (all m > K), so the
+        resonances with non-constant M^{m/l} have T = 2 pi l/(m nu) on finitely many arithmetic
+        progressions and accumulate only where T -> infinity (the separatrix, outside the family):
+        the verdict is "does not apply". When g was expanded numerically (modes 0..15 only) the
+        accumulation cannot be shown either: "inconclusive". Autonomous g: M(alpha*) != 0 at an
+        alpha* with T'(alpha*) != 0 (M is analytic, so it is then non-zero near alpha*).
         """
         hyp = self.hypotheses()
         ev: list[str] = []
@@ -652,8 +661,22 @@ class MelnikovAnalysis:
         more = f" and {len(nonconst) - 6} more" if len(nonconst) > 6 else ""
         best = nonconst[0]
         amp = max(abs(c) for j, c in best.coefficients.items() if j > 0)
-        return Verdict("not integrable",
-                       f"Not Bogoyavlenskij-integrable near the resonant orbits x^alpha, l/m = {names}{more}: "
-                       "(M1)-(M3) hold, T' != 0 there (so each is an accumulation point of resonances), and "
-                       f"M^(m/l)(tau) is not constant in tau (e.g. max_j>=1 |c_j| = {amp:.6g} at "
-                       f"{best.resonance.l}/{best.resonance.m}).", hyp, tuple(ev))
+        ev.append(f"M^(m/l)(tau) is not constant in tau at l/m = {names}{more} (e.g. max_j>=1 |c_j| = {amp:.6g} at "
+                  f"{best.resonance.l}/{best.resonance.m}); its simple zeros give subharmonic orbits for small eps")
+        if self.f.exact_modes:
+            js = [j for j in self.f.orders if j > 0]
+            K = max(js)
+            ms = sorted({m for m in range(1, K + 1) if any(j % m == 0 for j in js)})
+            return Verdict("does not apply",
+                           "The theorem does not apply, because no alpha* in the family is an accumulation point of "
+                           f"resonances with non-constant M^(m/l): g is a trigonometric polynomial of degree {K} in "
+                           f"theta (modes {list(self.f.orders)}), so M^(m/l) is constant for every m dividing no "
+                           f"mode (all m > {K}); non-constant M^(m/l) needs m in {ms}, and those resonances "
+                           "(T = 2 pi l/(m nu)) can accumulate only where T -> infinity (at most at the end of the "
+                           f"family, e.g. a separatrix), not inside it. M^(m/l) is non-constant at l/m = {names}{more}: its simple zeros give "
+                           "subharmonic orbits, but that does not show non-integrability.", hyp, tuple(ev))
+        return Verdict("inconclusive",
+                       f"Inconclusive: M^(m/l) is not constant at l/m = {names}{more}, but the theorem needs an alpha* "
+                       "that is an accumulation point of resonances with non-constant M^(m/l), i.e. non-constant "
+                       "M^(m/l) for arbitrarily large m near alpha*; g was expanded numerically in theta "
+                       f"(modes {self.f.orders[0]}..{self.f.orders[-1]} only), which cannot show that.", hyp, tuple(ev))

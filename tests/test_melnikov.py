@@ -68,7 +68,7 @@ def test_duffing_resonances(duffing):
         assert math.gcd(z.l, z.m) == 1 and a1 <= z.alpha <= a2
         T_target = 2 * math.pi * z.l / (z.m * NU)
         assert z.residual < 1e-12
-        assert abs(duffing_closed(k_of_h(z.alpha))["T"] / T_target - 1) < 1e-11
+        assert abs(duffing_closed(k_of_h(z.alpha))["T"] / T_target - 1) < 1e-12
     # every admissible l/m whose period lies inside the range was found
     Tlo, Thi = duffing.period(np.array([a1, a2]))
     expect = {(l, m) for l in range(1, 21) for m in range(1, 21)
@@ -114,9 +114,14 @@ def test_shooting_converges_to_predicted_orbit(duffing):
 
 
 def test_duffing_verdict(duffing):
+    # g has the single theta-mode j = 1: M^{m/l} is non-constant only for m = 1, and the resonances
+    # l/1 accumulate only at the separatrix (T -> infinity). So no alpha* inside the family is an
+    # accumulation point of resonances with non-constant M^{m/l} (DESIGN.md 1.4): the theorem
+    # does not apply, although M^{1/2} is non-constant (subharmonics exist).
     v = duffing.verdict(l_max=5, m_max=5)
-    assert v.status == "not integrable" and all(c.ok for c in v.hypotheses.values())
-    assert "2/1" in v.statement
+    assert v.status == "does not apply" and all(c.ok for c in v.hypotheses.values())
+    assert "2/1" in v.statement and "accumulation point" in v.statement and "needs m in [1]" in v.statement
+    assert not duffing.subharmonic((2, 1)).is_constant and duffing.subharmonic((3, 2)).is_constant
 
 
 def test_green_identity_and_divergence():
@@ -160,6 +165,9 @@ def test_numerical_fourier_modes_bessel():
     amp = 2 * iv(1, 1.0) * GAMMA * math.sqrt(2) * math.pi * NU / math.cosh(2 * math.pi * c["Kp"] / c["K"])
     assert abs(sub.coefficients[1] - (-0.5j * amp)) < 1e-10 * amp
     assert abs(sub.coefficients[0]) < 1e-10 * sub.scale      # int y dt = 0 over a period
+    # modes 0..15 only: accumulation of non-constant resonances (all m) cannot be shown numerically
+    v = A.verdict(l_max=3, m_max=3)
+    assert v.status == "inconclusive" and "2/1" in v.statement
 
 
 def test_symbolic_fourier_modes():
