@@ -53,6 +53,12 @@ DEFAULT_IPOPT_OPTIONS: dict[str, object] = {
 }
 
 
+#: Bound on |x_N - x_target|^2 for a group block whose final condition is imposed up to the normal
+#: space of its data constraints: inactive at the target (0), below the spurious critical points of
+#: the distance on rotation groups (8: a half-turn away); allows 90 degrees between R_N and R_target.
+_GROUP_FINAL_GUARD = 4.0
+
+
 class OptimizationError(RuntimeError):
     """Ipopt did not find an optimum. ``status`` is Ipopt's return status, ``max_violation`` the
     largest constraint violation at the returned point, ``solution`` that (non-optimal) point."""
@@ -450,6 +456,13 @@ class TrajectoryProblem:
             final = final - ca.mtimes(F(X[:, N], P, H), V.add(f"slackN{j}", F.size2_out(0)))
         keep = self._final_rows()
         constrain(final[keep] if len(keep) < nx else final, 0, 0, "final condition")
+        # x_N - x_target in the normal space also holds at the other critical points of the
+        # distance to the target on the group (on rotations: R_N = R_target times a half-turn, at
+        # squared distance 8), so Ipopt could report success far from the target; an inequality
+        # that is inactive at the target excludes them
+        for o, n in self._normal_blocks:
+            d = X[o:o + n, N] - XN[o:o + n]
+            constrain(ca.dot(d, d), -np.inf, _GROUP_FINAL_GUARD, "final condition (distance to the target)")
 
         # running cost, path constraints
         xk, xk1, zk, uk = ca.SX.sym("xk", nx), ca.SX.sym("xk1", nx), ca.SX.sym("zk", nz), ca.SX.sym("uk", nu)
@@ -602,6 +615,7 @@ class TrajectoryProblem:
         s_off = dict(zip(e.state.names, np.cumsum([0, *e.state.sizes.values()])[:-1]))
         xs = ca.SX.sym("x", nx)
         cols = []
+        self._normal_blocks = []
         for b in self.structure.self_dependent:
             syms = e.state[b]
             if b not in e.initial_data.names or tuple(e.initial_data[b]) != tuple(syms) \
@@ -617,6 +631,7 @@ class TrajectoryProblem:
             Nb = ca.SX.zeros(nx, len(rows))
             Nb[o:o + n, :] = ca.jacobian(C, xs[o:o + n]).T
             cols.append(Nb)
+            self._normal_blocks.append((int(o), n))
         if not cols:
             return None
         return ca.Function("normals", [xs, P, H], [ca.horzcat(*cols)])

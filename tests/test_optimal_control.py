@@ -156,3 +156,36 @@ def test_bad_input_gives_clear_error(cart, change, match):
     N = kw.pop("N", 10)
     with pytest.raises(ValueError, match=match):
         swing_up(eqs, ex, N, **kw)
+
+
+def test_moving_boundary_terminal_cost_path_constraint_and_velocity_bound(cart):
+    """Nonzero boundary velocities enter through the Legendre transforms p = dL/dv(q, v) (checked
+    against Kelly's momenta, and by a replay from (q0, v0)); a terminal cost on a free final x;
+    a path constraint and a velocity bound hold at every step."""
+    ex, eqs = cart
+    (u,) = eqs.inputs["u"]
+    x, xd = ex.model.q[0], ex.model.v[0]
+    v0, vN, N = [0.5, -1.0], [np.nan, 0.3], 40
+    ocp = swing_up(eqs, ex, N, initial={"q": [0, 0], "v": v0}, final={"q": [np.nan, np.pi], "v": vN},
+                   terminal_cost=50 * (x - 1) ** 2 + xd**2, path_constraints=[(u + 5 * x, -10, 10)],
+                   bounds={u: (-20, 20), x: (-2, 2), xd: (-1.5, 1.5)})
+    sol = ocp.solve(ex.params)
+    assert sol.success and sol.trajectory.max_residual <= 1e-8
+    q, p, U, h = sol["q"], sol["p"], sol["u"][:, 0], sol.trajectory.h
+    m1, m2, l = KELLY["m1"], KELLY["m2"], KELLY["l"]
+
+    def momentum(q, v):   # Kelly's cart-pole: dL/dv
+        return np.array([(m1 + m2) * v[0] + m2 * l * np.cos(q[1]) * v[1],
+                         m2 * l * np.cos(q[1]) * v[0] + m2 * l**2 * v[1]])
+
+    vN_opt = sol.w[ocp._guess_index["DN"].reshape(-1)][2:]    # the final velocity data d_N
+    assert vN_opt[1] == pytest.approx(0.3, abs=1e-12) and abs(vN_opt[0]) > 1e-3
+    assert np.abs(p[0] - momentum(q[0], v0)).max() <= 1e-8
+    assert np.abs(p[-1] - momentum(q[-1], vN_opt)).max() <= 1e-8
+    assert abs(q[-1, 0] - 1) > 1e-3 and abs(q[-1, 1] - np.pi) <= 1e-8     # free x_N, pulled towards 1
+    assert sol.cost == pytest.approx(h * np.sum(U**2) + 50 * (q[-1, 0] - 1) ** 2 + vN_opt[0] ** 2, rel=1e-12)
+    assert np.all(np.abs(U + 5 * (q[:-1, 0] + q[1:, 0]) / 2) <= 10 + 1e-8)
+    assert np.all(np.abs(np.diff(q[:, 0]) / h) <= 1.5 + 1e-8)
+    assert np.abs(U + 5 * (q[:-1, 0] + q[1:, 0]) / 2).max() >= 10 - 1e-6   # the path constraint is active
+    replay = solvers.compile(eqs, backend="vm").run(q0=[0, 0], v0=v0, h=h, steps=N, params=ex.params, u=sol["u"])
+    assert np.abs(replay["q"] - q).max() <= 1e-7

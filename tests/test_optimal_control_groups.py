@@ -67,3 +67,19 @@ def test_underwater_vehicle_between_two_poses():
     assert np.abs(R[-1] @ eta[-1] - q1).max() <= 1e-8 and np.abs(R[-1] - R1).max() <= 1e-8
     assert np.abs(sol["a"] - R.transpose(0, 2, 1)[:, :, 2]).max() <= 1e-10   # a_k = R_k^T e_3
     assert np.abs(sol["u"]).max() <= 3 + 1e-8
+
+
+def test_large_reorientation_reaches_the_target_not_a_half_turn_from_it():
+    """The final orientation is imposed up to the normal space of R^T R = I, which also holds at
+    R_N = R_target times a half-turn (much cheaper here: 2.6 - pi = -0.54 rad); that point must not
+    be returned as a success."""
+    ex = satellite()
+    eqs = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), rule="trapezoid")
+    tau = eqs.inputs["u"]
+    target = rot([0.0, 0.0, 1.0], 2.6)
+    sol = solvers.TrajectoryProblem(eqs, N=50, T=10.0, running_cost=sum(t**2 for t in tau),
+                                    initial={"g": np.eye(3).ravel(), "omega": [0, 0, 0]},
+                                    final={"g": target.ravel(), "omega": [0, 0, 0]},
+                                    bounds={t: (-1, 1) for t in tau}).solve(ex.params)
+    assert sol.success
+    assert np.abs(sol["g"][-1].reshape(3, 3) - target).max() <= 1e-8
