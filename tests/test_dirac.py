@@ -352,3 +352,60 @@ def test_bad_arguments_named():
         derive.lagrange_dirac(M.spherical_pendulum().model)
     with pytest.raises(ValueError, match="unknown rule"):
         derive.lagrange_dirac(ex.model, rule="simpson")
+
+
+def test_forces_and_other_rules_against_independent_dla():
+    """Discrete forces (damping + a q-dependent drive) and the rules left (h L o phi^+), right and
+    trapezoid: both variants give the q_k of an independent numpy DLA recursion with forces
+    (D2 L_d + f^+_{k-1} + D1 L_d + f^-_k = A(q_k)^T lam_k, f^-/f^+ the rule's end-point weights of
+    h F) over 300 steps (measured <= 3.2e-13, review 2026-12-13)."""
+    q, v = derive.coordinates("x y theta")
+    m, I, a, c = sp.symbols("m I a c", positive=True)
+    th = q[2]
+    L = m / 2 * ((v[0] - a * sp.sin(th) * v[2])**2 + (v[1] + a * sp.cos(th) * v[2])**2) + I / 2 * v[2]**2
+    F = [-c * v[0], -c * v[1], -c * v[2] + sp.cos(q[0]) / 2]
+    model = derive.Model(q, v, lagrangian=L, params=[m, I, a, c], forces=F, name="sled_forced",
+                         nonholonomic=[-sp.sin(th) * v[0] + sp.cos(th) * v[1]])
+    params = {m: 1.0, I: 0.2, a: 0.5, c: 0.3}
+    A, n, h, steps = model.constraint_matrix(), 3, H, 300
+    q0, v0 = [0.0, 0.0, 0.3], [np.cos(0.3), np.sin(0.3), 1.0]
+    weights = {"left": (1, 0), "right": (0, 1), "trapezoid": (sp.Rational(1, 2), sp.Rational(1, 2))}
+
+    def ld(rule, x0, x1):
+        b0, b1 = weights[rule]
+        sub = lambda pt: {**dict(zip(q, pt)), **{va: (y - x) / h for va, x, y in zip(v, x0, x1)}}  # noqa: E731
+        Ld = h * (b0 * L.xreplace(sub(x0)) + b1 * L.xreplace(sub(x1)))
+        return Ld, sp.Matrix([h * b0 * f.xreplace(sub(x0)) for f in F]), sp.Matrix([h * b1 * f.xreplace(sub(x1)) for f in F])
+
+    qm, qk, qp, pk = (sp.symbols(f"{s}0:{n}") for s in "abcp")
+    lam = sp.symbols("l0:1")
+    for rule in weights:
+        Ld0, _, fp0 = ld(rule, qm, qk)
+        Ld1, fm1, _ = ld(rule, qk, qp)
+        D2 = sp.Matrix([sp.diff(Ld0, x) for x in qk]) + fp0
+        D1 = sp.Matrix([sp.diff(Ld1, x) for x in qk]) + fm1
+        for cs in ("+", "-"):
+            qc = qk if cs == "+" else qp
+            r = sp.Matrix([*(sp.Matrix(pk) + D1 - A.xreplace(dict(zip(q, qk))).T * sp.Matrix(lam)),
+                           *(A.xreplace(dict(zip(q, qc))) * (sp.Matrix(qp) - sp.Matrix(qk)))]).xreplace(params)
+            z = [*qp, *lam]
+            f, J = sp.lambdify([z, qk, pk], list(r)), sp.lambdify([z, qk, pk], r.jacobian(z))
+            d2 = sp.lambdify([qm, qk], list(D2.xreplace(params)))
+            p = np.array([float(sp.diff(L, x).xreplace(params).xreplace({**dict(zip(q, q0)), **dict(zip(v, v0))}))
+                          for x in v])
+            Q = np.zeros((steps + 1, n))
+            Q[0] = q0
+            zz = np.concatenate([np.add(q0, h * np.asarray(v0)), [0.0]])
+            for k in range(steps):
+                if k:
+                    p, zz = np.array(d2(Q[k - 1], Q[k]), float), np.concatenate([2 * Q[k] - Q[k - 1], zz[n:]])
+                for _ in range(40):
+                    dz = np.linalg.solve(np.array(J(zz, Q[k], p), float), np.array(f(zz, Q[k], p), float))
+                    zz = zz - dz
+                    if np.abs(dz).max() < 1e-15:
+                        break
+                Q[k + 1] = zz[:n]
+            for variant in ("+", "-"):
+                tr = solvers.compile(derive.lagrange_dirac(model, rule, variant, cs), backend="vm", tol=1e-13).run(
+                    q0=q0, v0=v0, h=h, steps=steps, params=params)
+                assert np.max(np.abs(tr["q"] - Q)) <= 1e-12, (rule, cs, variant)
