@@ -103,19 +103,7 @@ class LQRTracker:
         eqs = sim.eqs
         ref, N, h = self.reference, self.steps, self.reference.h
         p = sim.param_vector(self.params)
-        if state0 is not None:
-            if initial:
-                raise ValueError("give either state0= or initial data (q0=..., v0=...), not both")
-            x = np.concatenate([np.asarray(state0[n], float).reshape(-1) for n in eqs.state.names])
-        else:
-            names = eqs.initial_data.names
-            missing = [f"{n}0" for n in names if f"{n}0" not in initial]
-            if missing or set(initial) - {f"{n}0" for n in names}:
-                raise ValueError(f"initial data: expected {[n + '0' for n in names]}, got {sorted(initial)}")
-            d = np.concatenate([np.asarray(initial[f"{n}0"], float).reshape(-1) for n in names])
-            x = np.asarray(sim.init(d, p, h)[0]).reshape(-1)
-        if x.size != eqs.state.size:
-            raise ValueError(f"initial state has {x.size} entries, the state has {eqs.state.size}")
+        x, _ = sim.initial_state(p, h, state0=state0, check_initial=False, **initial)
         lo, hi = (-np.inf, np.inf) if u_bounds is None else u_bounds
         X = np.empty((N + 1, x.size))
         Z = np.empty((N, eqs.unknowns.size))

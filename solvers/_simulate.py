@@ -168,6 +168,19 @@ class Simulator:
                         "check_initial=False to start from them anyway.")
         return x0, zg0
 
+    def initial_state(self, p: np.ndarray, h: float, *, state0: Mapping[str, object] | None = None,
+                      check_initial: bool = True, **initial) -> tuple[np.ndarray, np.ndarray]:
+        """The state at k = 0 and a first Newton guess, from initial data (``q0=, v0=``, checked
+        against the constraints) or from a state (``state0={"q": ..., "p": ...}``)."""
+        if state0 is None:
+            return self._initial(initial, p, h, check_initial)
+        if initial:
+            raise ValueError("give either state0= or initial data, not both")
+        x0 = self._state_vector(state0)
+        _, zg0 = self._initial({f"{n}0": np.zeros(s) for n, s in self.eqs.initial_data.sizes.items()},
+                               p, h, check=False)
+        return x0, self._guess_from_state(x0, np.nan_to_num(zg0, nan=0.0, posinf=0.0, neginf=0.0))
+
     def _state_vector(self, state0: Mapping[str, object]) -> np.ndarray:
         sizes = self.eqs.state.sizes
         if set(state0) != set(sizes):
@@ -233,15 +246,7 @@ class Simulator:
         """
         h, steps = self._check_step(h, steps)
         p = self.param_vector(params)
-        if state0 is not None:
-            if initial:
-                raise ValueError("give either state0= or initial data, not both")
-            x0 = self._state_vector(state0)
-            _, zg0 = self._initial({f"{n}0": np.zeros(s) for n, s in self.eqs.initial_data.sizes.items()},
-                                   p, h, check=False)
-            zg0 = self._guess_from_state(x0, np.nan_to_num(zg0, nan=0.0, posinf=0.0, neginf=0.0))
-        else:
-            x0, zg0 = self._initial(initial, p, h, check_initial)
+        x0, zg0 = self.initial_state(p, h, state0=state0, check_initial=check_initial, **initial)
         U = self._inputs(u, steps)
         self._last = {}
         t0 = time.perf_counter()
