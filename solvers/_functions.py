@@ -7,7 +7,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import sympy as sp
 
 from derive import DiscreteEquations
 
@@ -118,7 +117,3 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
         invariant_sizes={k: m.rows * m.cols for k, m in eqs.invariants.items()},
         consistency_sizes={k: m.rows * m.cols for k, m in eqs.consistency.items()},
         tol=tol, max_iter=max_iter)
-
-
-def symbol_index(symbols: tuple[sp.Symbol, ...]) -> dict[str, int]:
-    return {str(s): i for i, s in enumerate(symbols)}
