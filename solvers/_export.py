@@ -158,7 +158,7 @@ def export_c(eqs: DiscreteEquations, directory: str | Path, *, tol: float = 1e-1
     folder.mkdir(parents=True, exist_ok=True)
     functions = exported_functions(f)
     source, header = generate_c(functions, name)
-    driver = driver_source(name, s, f.rtol, f.jacobian_columns, f.keep_jacobian)
+    driver = driver_source(name, s, f.rtol, f.jacobian_columns, f.keep_jacobian, f.fuse_first)
     N = name.upper()
     wrappers = [_wrapper(fn) for fn in functions]
     sizes = {"NX": s["x"], "NZ": s["z"], "NU": s["u"], "NP": s["p"], "ND": s["d"], "NINV": s["inv"],

@@ -4,6 +4,7 @@ Every scheme goes through the same code: the solvers read the waist's blocks, ne
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -32,7 +33,9 @@ class StepFunctions:
     (the update and the next guess at the same iterate come almost free with the residual, so
     the converged step needs no further evaluation), ``<name>_jacobian``, ``<name>_invariants``
     and ``<name>_init`` — not ``step``, whose ``fast_newton`` would be a second copy of the
-    residual and Jacobian.
+    residual and Jacobian — and, where the driver refactorises at every step
+    (:attr:`fuse_first`), ``<name>_residual_jacobian -> (r, drdz)`` for each step's first
+    iterate, where both are needed and share their subexpressions.
 
     A step is converged when every residual row satisfies |r_i| <= tol + rtol s_i, with
     s_i = sum_j |J_ij| max(1, |z_j|) the size of the row's terms (``rtol = 0``: absolute test).
@@ -59,6 +62,8 @@ class StepFunctions:
     jacobian_columns: tuple = ()
     #: keep the Newton factors from step to step (True/False), or None: decided by cost
     keep_factors: bool | None = None
+    #: ``<name>_residual_jacobian(z, x, u, p, h) -> (r, drdz)``: both at one iterate (None: not built)
+    residual_jacobian: ca.Function | None = None
 
     @functools.cached_property
     def keep_jacobian(self) -> bool:
@@ -72,10 +77,19 @@ class StepFunctions:
         jac = sum(f.n_instructions() for f in (self.jacobian_parts or [self.c_jacobian or self.jacobian]))
         return jac + nz ** 3 / 3 > KEEP_JACOBIAN_RATIO * (self.newton_residual.n_instructions() + nz ** 2)
 
+    @property
+    def fuse_first(self) -> bool:
+        """Whether the C driver evaluates each step's first residual and Jacobian as one call of
+        ``<name>_residual_jacobian`` (``DMECH_RES_JAC``): where it refactorises at every step and
+        the Jacobian is one function, both are needed at the first iterate and share most of their
+        work (the double pendulum's trigonometric terms: a step 11 % cheaper, 2026-12-24)."""
+        return self.residual_jacobian is not None and not self.jacobian_parts and not self.keep_jacobian
+
     def c_functions(self) -> list[ca.Function]:
         """The generated functions the C backend compiles (and the driver calls)."""
         jac = list(self.jacobian_parts) or [self.c_jacobian or self.jacobian]
-        return [self.newton_residual, *jac, self.invariants, self.init]
+        first = [self.residual_jacobian] if self.fuse_first else []
+        return [self.newton_residual, *first, *jac, self.invariants, self.init]
 
     # The VM's Jacobian and Newton step are built when first used: the C backend compiles its
     # own (c_jacobian / the blocks) and never needs them, and for a 20-link Gauss rule their CSE
@@ -279,7 +293,10 @@ def _node_structured(eqs: DiscreteEquations, env: dict, args: list, names: list)
     for c in range(m):
         J = J + ca.mtimes(lin_v[1 + c], ca.mtimes(hess[c], lin_v[1 + m + c]))
     jacobian = ca.Function(f"{name}_jacobian", mx, [J], names, ["drdz"])
-    return newton_residual, jacobian
+    # both at one iterate from one evaluation of the nodes (G's values come with its Hessian)
+    residual_jacobian = ca.Function(f"{name}_residual_jacobian", mx, [outer(*mx, W_mx)[0], J], names,
+                                    ["r", "drdz"])
+    return newton_residual, jacobian, residual_jacobian
 
 
 def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int = 50,
@@ -335,7 +352,7 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
 
     structured = _node_structured(eqs, step_env, args, names) if node_calls else None
     if structured is not None:
-        c_residual, c_jacobian = structured
+        c_residual, c_jacobian, c_residual_jacobian = structured
         parts, cols = (), ()
     else:
         c_residual = ca.Function(f"{name}_residual", args, ca.cse([r, x_next, warm]), names,
@@ -343,13 +360,18 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
         drdz = ca.cse(ca.densify(ca.jacobian(r, z)))
         c_jacobian = ca.Function(f"{name}_jacobian", args, [drdz], names, ["drdz"])
         parts, cols = jacobian_blocks(c_jacobian, args, names, block_ops)
+        c_residual_jacobian = None
     functions = StepFunctions(
         eqs=eqs, residual=residual, init=init, update=update, warm=warm_f,
         newton_residual=c_residual, c_jacobian=c_jacobian, invariants=invariants,
         invariant_sizes={k: m.rows * m.cols for k, m in eqs.invariants.items()},
         consistency_sizes={k: m.rows * m.cols for k, m in eqs.consistency.items()},
         tol=tol, max_iter=max_iter, rtol=float(rtol), jacobian_parts=parts, jacobian_columns=cols,
-        keep_factors=keep_jacobian)
+        keep_factors=keep_jacobian, residual_jacobian=c_residual_jacobian)
+    if c_residual_jacobian is None and not parts and not functions.keep_jacobian:
+        # (built only where the driver uses it: its CSE is a second pass over the Jacobian)
+        functions = dataclasses.replace(functions, residual_jacobian=ca.Function(
+            f"{name}_residual_jacobian", args, ca.cse([r, drdz]), names, ["r", "drdz"]))
     if structured is None:   # the same graph serves the VM
         functions.__dict__["jacobian"] = c_jacobian
     return functions

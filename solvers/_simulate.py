@@ -1183,7 +1183,8 @@ _FINITE_MATH = ("-ffast-math", "-ffinite-math-only", "-Ofast")
 #: ("jacobian_kept"): gcc on the 20-link gauss3 Jacobian 8.8 s at -O1 -fira-region=one, 6.1 s at
 #: -Og, 3.5 s at -O0 (216 s at -O2); steps of the 20-link gauss3 and 40-link midpoint chains
 #: 0.89-1.12x those with the -O1 Jacobian over two interleaved runs (2026-12-24).
-UNIT_FLAGS = {"init": ("-O0",), "jacobian": ("-O1", "-fira-region=one"), "jacobian_kept": ("-O0",)}
+UNIT_FLAGS = {"init": ("-O0",), "jacobian": ("-O1", "-fira-region=one"), "jacobian_kept": ("-O0",),
+              "residual_jacobian": ("-O1", "-fira-region=one")}
 
 
 #: Below this many generated operations in all, the functions share one translation unit: each
@@ -1216,7 +1217,8 @@ def _build(functions: StepFunctions, *, directory=None, cflags: Sequence[str] = 
     return build_library(_exported(functions), eqs.name, unit_flags=unit_flags,
                          extra_sources={f"{eqs.name}_run.c": driver_source(eqs.name, functions.sizes, functions.rtol,
                                                                            functions.jacobian_columns,
-                                                                           functions.keep_jacobian),
+                                                                           functions.keep_jacobian,
+                                                                           functions.fuse_first),
                                         f"{eqs.name}_batch.c": batch_source(eqs.name, functions.sizes)},
                          manifest=manifest(eqs, functions), directory=directory, cflags=cflags)
 

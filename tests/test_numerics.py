@@ -22,11 +22,14 @@ from reference import reference_solution
 # -- what is compiled --------------------------------------------------------------------------
 def test_library_holds_only_what_the_driver_calls(tmp_path):
     """No fast_newton ``step`` (a second copy of residual and Jacobian), no separate update /
-    post: the residual function returns the update and the next guess at the same iterate."""
+    post: the residual function returns the update and the next guess at the same iterate; a
+    small model refactorises at every step, so its first iterate is one residual_jacobian call."""
     ex = derive.models.double_pendulum()
     sim = solvers.compile(derive.euler_lagrange(ex.model, "gauss2"), directory=tmp_path)
     names = [f["name"] for f in sim.library.manifest["functions"]]
-    assert sorted(names) == sorted(f"double_pendulum_{s}" for s in ("residual", "jacobian", "invariants", "init"))
+    assert sim.functions.fuse_first and not sim.functions.keep_jacobian
+    assert sorted(names) == sorted(f"double_pendulum_{s}"
+                                   for s in ("residual", "residual_jacobian", "jacobian", "invariants", "init"))
     source = "".join((sim.library.folder / f).read_text() for f in sim.library.manifest["sources"])
     assert "double_pendulum_residual" in source and "double_pendulum_init" in source
     assert "double_pendulum_step" not in source and "fast_newton" not in source

@@ -8,6 +8,8 @@
  *                                    column blocks (DMECH_NJAC > 1: the functions DMECH_JAC_FUNCS
  *                                    write columns DMECH_JAC_COLS[b] .. DMECH_JAC_COLS[b+1]-1)
  *   <name>_invariants(z, x, u, p, h) -> inv
+ *   <name>_residual_jacobian(z, x, u, p, h) -> (r, dr/dz)   with DMECH_RES_JAC: both at once, for
+ *                                    the first iterate of each step, where both are needed
  * Without those defines the file still compiles on its own (e.g. for linting:
  * cc -std=c99 -Wall -Wextra -pedantic -c run_driver.c).
  *
@@ -54,11 +56,20 @@
 #ifndef DMECH_KEEP_JAC
 #define DMECH_KEEP_JAC 0   /* 1: keep the Newton matrix's factors from step to step (see below) */
 #endif
+#ifndef DMECH_RES_JAC
+#define DMECH_RES_JAC 0    /* 1: <name>_residual_jacobian evaluates each step's first iterate */
+#endif
 #ifndef DMECH_KEEP_RATE
 #define DMECH_KEEP_RATE 0.01   /* factors from an earlier step must contract the residual this much */
 #endif
+/* how many of the predictor's past errors are kept: the first guess extrapolates them with a
+   polynomial of degree up to DMECH_NHIST - 1 (see <name>_run_carry) */
+#define DMECH_NHIST 4
+#ifndef DMECH_EXTRAP_GAIN
+#define DMECH_EXTRAP_GAIN 0.5   /* a degree is used if it was this much better than the one below */
+#endif
 /* doubles of the state <name>_run_carry carries between calls (see there) */
-#define DMECH_CARRY (NZ * NZ + 3 * NZ + 3)
+#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 4)
 
 #ifndef casadi_real
 #define casadi_real double
@@ -103,6 +114,11 @@ static const dmech_work_fn dmech_jac_works[DMECH_NJAC] = DMECH_JAC_WORKS;
 static const int dmech_jac_cols[DMECH_NJAC + 1] = DMECH_JAC_COLS;
 int DMECH_FN(invariants)(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int DMECH_FN(invariants_work)(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
+#if DMECH_RES_JAC
+int DMECH_FN(residual_jacobian)(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
+                                int mem);
+int DMECH_FN(residual_jacobian_work)(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
+#endif
 
 long long DMECH_FN(run)(long long n, const double* x0, const double* zg0, const double* U,
                         const double* P, double h, double tol, long long max_iter, double* X,
@@ -166,6 +182,17 @@ static void dmech_lu_solve(const double* A, const int* piv, double* b) {
   }
 }
 
+/* g = the value at the next step of the polynomial of degree m - 1 through the last m errors
+   eh[0] (newest) .. eh[m-1]: sum_i (-1)^i C(m, i + 1) eh[i]; zero for m = 0. */
+static void dmech_extrapolate(double eh[][NZ + 1], int m, double* g) {
+  static const double c[DMECH_NHIST + 1][DMECH_NHIST] = {
+      {0}, {1}, {2, -1}, {3, -3, 1}, {4, -6, 4, -1}};
+  int i, j;
+  for (i = 0; i < NZ; ++i) g[i] = 0.0;
+  for (j = 0; j < m; ++j)
+    for (i = 0; i < NZ; ++i) g[i] += c[m][j] * eh[j][i];
+}
+
 /* Work space shared by the generated functions of one run (nothing static: re-entrant). */
 typedef struct {
   const casadi_real** arg;
@@ -175,13 +202,17 @@ typedef struct {
 } dmech_work;
 
 static int dmech_work_alloc(dmech_work* wk) {
-  casadi_int a[DMECH_NJAC + 2], r[DMECH_NJAC + 2], iwn[DMECH_NJAC + 2], wn[DMECH_NJAC + 2];
+  casadi_int a[DMECH_NJAC + 3], r[DMECH_NJAC + 3], iwn[DMECH_NJAC + 3], wn[DMECH_NJAC + 3];
   casadi_int sz_arg = 5, sz_res = 3, sz_iw = 0, sz_w = 0;
-  int i;
+  int i, m = DMECH_NJAC + 2;
   DMECH_FN(residual_work)(&a[0], &r[0], &iwn[0], &wn[0]);
   DMECH_FN(invariants_work)(&a[1], &r[1], &iwn[1], &wn[1]);
   for (i = 0; i < DMECH_NJAC; ++i) dmech_jac_works[i](&a[i + 2], &r[i + 2], &iwn[i + 2], &wn[i + 2]);
-  for (i = 0; i < DMECH_NJAC + 2; ++i) {
+#if DMECH_RES_JAC
+  DMECH_FN(residual_jacobian_work)(&a[m], &r[m], &iwn[m], &wn[m]);
+  ++m;
+#endif
+  for (i = 0; i < m; ++i) {
     if (a[i] > sz_arg) sz_arg = a[i];
     if (r[i] > sz_res) sz_res = r[i];
     if (iwn[i] > sz_iw) sz_iw = iwn[i];
@@ -235,39 +266,51 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
   dmech_work wk;
   long long k, it, fail = -1;
   int i, j, code = 0;
-  double *J, r_[NZ + 1], zg[NZ + 1], w_[NZ + 1], ones[NZ + 1], pk[NZ + 1], e_[NZ + 1];
-  double floor_kept = 0.0;
-  int piv[NZ + 1], have_e = 0, kept = 0;
+  double *J, r_[NZ + 1], zg[NZ + 1], w_[NZ + 1], ones[NZ + 1], pk[NZ + 1], g_[NZ + 1];
+  double eh[DMECH_NHIST][NZ + 1], zsave[NZ + 1], xsave[NX + 1], gsave[NZ + 1], floor_kept = 0.0;
+  int piv[NZ + 1], nh = 0, order = 0, kept = 0;
   J = (double*) malloc(sizeof(double) * (NZ * NZ + 1));
   if (!dmech_work_alloc(&wk) || !J) { dmech_work_free(&wk); free(J); return -2; }
   memcpy(X, x0, sizeof(double) * NX);
   memcpy(zg, zg0, sizeof(double) * NZ);
-  memset(e_, 0, sizeof e_);
-  if (E && E[NZ] != 0.0) { memcpy(e_, E, sizeof(double) * NZ); have_e = 1; }
-  if (E && DMECH_KEEP_JAC && E[NZ + 1] != 0.0) {
-    kept = 1;
-    floor_kept = E[NZ + 2];
-    memcpy(w_, E + NZ + 3, sizeof(double) * NZ);
-    for (i = 0; i < NZ; ++i) piv[i] = (int) E[2 * NZ + 3 + i];
-    memcpy(J, E + 3 * NZ + 3, sizeof(double) * NZ * NZ);
+  memset(eh, 0, sizeof eh);
+  memset(zsave, 0, sizeof zsave); memset(xsave, 0, sizeof xsave); memset(gsave, 0, sizeof gsave);
+  if (E) {
+    const double* e = E + DMECH_NHIST * NZ;
+    nh = (int) e[0];
+    order = (int) e[1];
+    if (nh < 0 || nh > DMECH_NHIST || order < 0 || order > nh) nh = order = 0;   /* not ours */
+    for (j = 0; j < nh; ++j) memcpy(eh[j], E + j * NZ, sizeof(double) * NZ);
+    if (DMECH_KEEP_JAC && e[2] != 0.0) {
+      kept = 1;
+      floor_kept = e[3];
+      memcpy(w_, e + 4, sizeof(double) * NZ);
+      for (i = 0; i < NZ; ++i) piv[i] = (int) e[NZ + 4 + i];
+      memcpy(J, e + 2 * NZ + 4, sizeof(double) * NZ * NZ);
+    }
   }
   for (i = 0; i < NZ; ++i) ones[i] = 1.0;
   for (k = 0; k < n; ++k) {
     double* z = Z + k * NZ;
     double* xn = X + (k + 1) * NX;
-    double rn = 0.0, thr = tol, rprev = 0.0, floor_ = 0.0;
-    int fresh, have_jac, polished, attempt, stale;
-    long long nit = 0;
-    /* the first guess: the scheme's own predictor pk (e.g. 2 q_k - q_{k-1}) plus the error e that
-       predictor made at the previous step, z_{k-1} - p_{k-1}; for unknowns smooth in t this
-       raises the guess's order by one (for positions: 3 z_{k-1} - 3 z_{k-2} + z_{k-3}) and saves
-       about one Newton iteration per step. If Newton fails from it, the step is retried from pk
-       alone, so the correction can cost iterations but never a failure. */
+    double rn = 0.0, thr = tol, rprev = 0.0, floor_ = 0.0, rbest = 0.0, rsave = DBL_MAX;
+    int fresh, have_jac, polished, attempt, stale, jac_at_z = 0;
+    long long nit = 0, itbest = 0;
+    /* the first guess: the scheme's own predictor pk (e.g. 2 q_k - q_{k-1}) plus the error it
+       will make, extrapolated from the errors e_j = z_j - p_j it made at the last `order` steps
+       by a polynomial of degree order - 1 (order = 1: the last error; for positions that gives
+       3 z_{k-1} - 3 z_{k-2} + z_{k-3}). Each extra degree raises the guess's order by one where
+       the unknowns are smooth in t, and costs nothing else; `order` is the one whose guess
+       would have been best at the last step (small steps: high, large or rough ones: low).
+       If Newton fails from it, the step is retried from pk alone, so the extrapolation can
+       cost iterations but never a failure. */
     memcpy(pk, zg, sizeof(double) * NZ);
+    dmech_extrapolate(eh, order, g_);
     wk.arg[0] = z; wk.arg[1] = X + k * NX; wk.arg[2] = U + k * NU; wk.arg[3] = P; wk.arg[4] = &h;
-    for (attempt = have_e ? 0 : 1; attempt < 2; ++attempt) {
-      fresh = 0; polished = 0; rn = 0.0; thr = tol; rprev = 0.0;
-      for (i = 0; i < NZ; ++i) z[i] = attempt ? pk[i] : pk[i] + e_[i];
+    for (attempt = order ? 0 : 1; attempt < 2; ++attempt) {
+      fresh = 0; polished = 0; rn = 0.0; thr = tol; rprev = 0.0; rbest = DBL_MAX; itbest = 0;
+      rsave = DBL_MAX;
+      for (i = 0; i < NZ; ++i) z[i] = attempt ? pk[i] : pk[i] + g_[i];
       have_jac = stale = kept && !attempt;           /* the last step's factors (DMECH_KEEP_JAC) */
       if (have_jac) floor_ = floor_kept;
       else {
@@ -276,17 +319,33 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
       }
       code = 0;
       for (it = 0; ; ++it) {
-        /* the residual, and at the same iterate the next state and guess (final at convergence) */
-        wk.res[0] = r_; wk.res[1] = xn; wk.res[2] = zg;
-        if (DMECH_FN(residual)(wk.arg, wk.res, wk.iw, wk.w, 0)) { code = DMECH_EVAL_ERROR; break; }
+        /* the residual, and at the same iterate the next state and guess (final at convergence);
+           at a first iterate that will need a new Jacobian, the residual and the Jacobian (a step
+           is never accepted there: see below, so the update comes from a later iterate) */
+#if DMECH_RES_JAC
+        jac_at_z = it == 0 && !have_jac;
+        if (jac_at_z) {
+          wk.res[0] = r_; wk.res[1] = J;
+          if (DMECH_FN(residual_jacobian)(wk.arg, wk.res, wk.iw, wk.w, 0)) { code = DMECH_EVAL_ERROR; break; }
+        } else
+#endif
+        {
+          jac_at_z = 0;
+          wk.res[0] = r_; wk.res[1] = xn; wk.res[2] = zg;
+          if (DMECH_FN(residual)(wk.arg, wk.res, wk.iw, wk.w, 0)) { code = DMECH_EVAL_ERROR; break; }
+        }
         if (!dmech_all_finite(r_, NZ)) { code = DMECH_NONFINITE_RES; break; }
         rn = dmech_measure(r_, w_);
-        /* at step 0 the Newton matrix is always evaluated and factorised, so that a singular
-           system is reported even when the first guess solves it (e.g. a zero mass matrix) */
-        if (rn <= thr && (have_jac || k > 0)) {
+        if (rn <= 0.5 * rbest) { rbest = rn; itbest = it; }
+        /* every step takes at least one Newton correction: a first guess that already meets tol
+           is still an extrapolation, whose error (up to tol at every step, and of one sign on a
+           smooth solution) would add up over a long run; one correction takes it to round-off.
+           So the Newton matrix is also evaluated and factorised at step 0, and a singular system
+           is reported even when the first guess solves it (e.g. a zero mass matrix). */
+        if (rn <= thr && it > 0) {
           /* accepted by the relative part only: one more correction with the factors at hand (a
              solve and a residual) takes the iterate to round-off, so that rtol costs no accuracy */
-          if (polished || !have_jac || dmech_measure(r_, ones) <= tol) break;
+          if (polished || dmech_measure(r_, ones) <= tol) break;
           polished = 1;
           rprev = rn;
           fresh = 0;
@@ -296,18 +355,36 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
         }
         if (rn > thr) {
           if (it >= max_iter) { code = DMECH_NOT_CONVERGED; break; }
-          if (fresh && rn > 0.5 * rprev && rn <= floor_) { thr = rn; break; }   /* stagnated at round-off */
+          /* stagnated at round-off: no gain from new factors, or none for three iterations
+             (round-off can make the iterates cycle, e.g. 2e-13, 2e-14, 2e-13, ...); accepted at
+             the best iterate below the floor */
+          if (rn <= floor_ && ((fresh && rn > 0.5 * rprev) || it - itbest >= 3)) {
+            if (rsave < rn) {
+              rn = rsave;
+              memcpy(z, zsave, sizeof(double) * NZ);
+              memcpy(xn, xsave, sizeof(double) * NX);
+              memcpy(zg, gsave, sizeof(double) * NZ);
+            }
+            thr = rn;
+            break;
+          }
+          if (rn <= floor_ && rn < rsave && !jac_at_z) {   /* the best iterate at round-off so far */
+            rsave = rn;
+            memcpy(zsave, z, sizeof(double) * NZ);
+            memcpy(xsave, xn, sizeof(double) * NX);
+            memcpy(gsave, zg, sizeof(double) * NZ);
+          }
         }
         /* refactorise unless the last correction contracted 10x (kept factors get one try) */
         fresh = !have_jac || (it > 0 && rn > (stale ? DMECH_KEEP_RATE : 0.1) * rprev);
         if (fresh) {
           double amax = 0.0, ws = 0.0;
           stale = 0;
-          for (j = 0; j < DMECH_NJAC; ++j) {         /* the Jacobian, block of columns by block */
+          for (j = 0; j < DMECH_NJAC && !jac_at_z; ++j) {   /* the Jacobian, block of columns by block */
             wk.res[0] = J + dmech_jac_cols[j] * NZ;
             if (dmech_jac_funcs[j](wk.arg, wk.res, wk.iw, wk.w, 0)) break;
           }
-          if (j < DMECH_NJAC) { code = DMECH_EVAL_ERROR; break; }
+          if (!jac_at_z && j < DMECH_NJAC) { code = DMECH_EVAL_ERROR; break; }
           if (!dmech_all_finite(J, NZ * NZ)) { code = DMECH_NONFINITE_JAC; break; }
           for (i = 0; i < NZ; ++i) {                 /* row sizes s_i and weights w_i */
             double si = 0.0;
@@ -325,8 +402,7 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
           if (!have_jac) {                           /* measure again in the weights just found */
             have_jac = 1;
             rn = dmech_measure(r_, w_);
-            if (rn <= thr && dmech_measure(r_, ones) <= tol) break;
-            if (rn <= thr) polished = 1;             /* the correction below is the polishing one */
+            if (rn <= thr) polished = 1;             /* the correction below is the last one */
           }
         }
         rprev = rn;
@@ -336,8 +412,23 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
       nit += it;
       if (!code || code == DMECH_EVAL_ERROR) break;   /* else retry once from pk alone */
     }
-    if (!code) for (i = 0; i < NZ; ++i) e_[i] = z[i] - pk[i];
-    have_e = !code;
+    if (!code) {             /* the new error, and the degree of extrapolation for the next step */
+      double last = 0.0;
+      for (j = 0, order = 0; j <= nh; ++j) {
+        double m = 0.0;
+        dmech_extrapolate(eh, j, g_);
+        for (i = 0; i < NZ; ++i) {
+          double d = dmech_abs(z[i] - pk[i] - g_[i]);
+          if (d > m) m = d;
+        }
+        if (j > 0 && !(m <= DMECH_EXTRAP_GAIN * last)) break;   /* each degree must gain */
+        order = j;
+        last = m;
+      }
+      memmove(eh[1], eh[0], sizeof(double) * (DMECH_NHIST - 1) * (NZ + 1));
+      for (i = 0; i < NZ; ++i) eh[0][i] = z[i] - pk[i];
+      if (nh < DMECH_NHIST) ++nh;
+    } else nh = order = 0;
     kept = DMECH_KEEP_JAC && !code && have_jac;
     floor_kept = floor_;
     R[k] = rn;
@@ -352,14 +443,16 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
     if (code) { NIT[k] = -code; fail = k; break; }
   }
   if (E) {
-    memcpy(E, e_, sizeof(double) * NZ);
-    E[NZ] = have_e ? 1.0 : 0.0;
-    E[NZ + 1] = kept ? 1.0 : 0.0;
-    E[NZ + 2] = floor_kept;
+    double* e = E + DMECH_NHIST * NZ;
+    for (j = 0; j < DMECH_NHIST; ++j) memcpy(E + j * NZ, eh[j], sizeof(double) * NZ);
+    e[0] = nh;
+    e[1] = order;
+    e[2] = kept ? 1.0 : 0.0;
+    e[3] = floor_kept;
     if (kept) {
-      memcpy(E + NZ + 3, w_, sizeof(double) * NZ);
-      for (i = 0; i < NZ; ++i) E[2 * NZ + 3 + i] = (double) piv[i];
-      memcpy(E + 3 * NZ + 3, J, sizeof(double) * NZ * NZ);
+      memcpy(e + 4, w_, sizeof(double) * NZ);
+      for (i = 0; i < NZ; ++i) e[NZ + 4 + i] = (double) piv[i];
+      memcpy(e + 2 * NZ + 4, J, sizeof(double) * NZ * NZ);
     }
   }
   dmech_work_free(&wk);

@@ -33,6 +33,7 @@ extern "C" {
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
+#define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -259,8 +260,286 @@ CASADI_SYMBOL_EXPORT int double_pendulum_residual_work_bytes(casadi_int *sz_arg,
   return 0;
 }
 
-/* double_pendulum_jacobian:(z[2],x[4],u[0],p[5],h)->(drdz[2x2]) */
+/* double_pendulum_residual_jacobian:(z[2],x[4],u[0],p[5],h)->(r[2],drdz[2x2]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24;
+  a00=5.0000000000000000e-01;
+  a01=arg[4]? arg[4][0] : 0;
+  a02=(a00*a01);
+  a03=arg[1]? arg[1][0] : 0;
+  a04=(a00*a03);
+  a05=arg[0]? arg[0][0] : 0;
+  a06=(a00*a05);
+  a04=(a04+a06);
+  a06=cos(a04);
+  a05=(a05-a03);
+  a05=(a05/a01);
+  a03=arg[3]? arg[3][2] : 0;
+  a07=(a05*a03);
+  a04=sin(a04);
+  a08=(a07*a04);
+  a09=arg[0]? arg[0][1] : 0;
+  a10=arg[1]? arg[1][1] : 0;
+  a11=(a09-a10);
+  a11=(a11/a01);
+  a12=arg[3]? arg[3][3] : 0;
+  a11=(a11*a12);
+  a10=(a00*a10);
+  a09=(a00*a09);
+  a10=(a10+a09);
+  a09=sin(a10);
+  a13=(a11*a09);
+  a08=(a08+a13);
+  a08=(2.*a08);
+  a13=arg[3]? arg[3][1] : 0;
+  a14=(a00*a13);
+  a08=(a08*a14);
+  a15=(a07*a08);
+  a16=(a06*a15);
+  a17=arg[3]? arg[3][4] : 0;
+  a18=(a17*a03);
+  a19=arg[3]? arg[3][0] : 0;
+  a18=(a18*a19);
+  a17=(a17*a13);
+  a13=(a03*a17);
+  a18=(a18+a13);
+  a13=(a07*a06);
+  a10=cos(a10);
+  a20=(a11*a10);
+  a13=(a13+a20);
+  a13=(2.*a13);
+  a13=(a13*a14);
+  a20=(a07*a13);
+  a18=(a18+a20);
+  a20=(a04*a18);
+  a16=(a16-a20);
+  a16=(a02*a16);
+  a20=(a04*a08);
+  a20=(a03*a20);
+  a21=(a06*a13);
+  a21=(a03*a21);
+  a20=(a20+a21);
+  a05=(2.*a05);
+  a21=casadi_sq(a03);
+  a19=(a00*a19);
+  a21=(a21*a19);
+  a05=(a05*a21);
+  a20=(a20+a05);
+  a16=(a16-a20);
+  a20=arg[1]? arg[1][2] : 0;
+  a16=(a16+a20);
+  if (res[0]!=0) res[0][0]=a16;
+  a16=(a11*a08);
+  a20=(a10*a16);
+  a17=(a12*a17);
+  a05=(a11*a13);
+  a17=(a17+a05);
+  a05=(a09*a17);
+  a20=(a20-a05);
+  a20=(a02*a20);
+  a05=(a09*a08);
+  a05=(a12*a05);
+  a19=(a10*a13);
+  a19=(a12*a19);
+  a05=(a05+a19);
+  a20=(a20-a05);
+  a05=arg[1]? arg[1][3] : 0;
+  a20=(a20+a05);
+  if (res[0]!=0) res[0][1]=a20;
+  a20=(a03/a01);
+  a05=(a08*a20);
+  a19=(a04*a20);
+  a22=(a00*a06);
+  a23=(a07*a22);
+  a19=(a19+a23);
+  a19=(2.*a19);
+  a19=(a14*a19);
+  a23=(a07*a19);
+  a05=(a05+a23);
+  a05=(a06*a05);
+  a23=(a00*a04);
+  a15=(a15*a23);
+  a05=(a05-a15);
+  a18=(a18*a22);
+  a15=(a13*a20);
+  a20=(a06*a20);
+  a24=(a07*a23);
+  a20=(a20-a24);
+  a20=(2.*a20);
+  a20=(a14*a20);
+  a24=(a07*a20);
+  a15=(a15+a24);
+  a15=(a04*a15);
+  a18=(a18+a15);
+  a05=(a05-a18);
+  a05=(a02*a05);
+  a22=(a08*a22);
+  a18=(a04*a19);
+  a22=(a22+a18);
+  a22=(a03*a22);
+  a18=(a06*a20);
+  a23=(a13*a23);
+  a18=(a18-a23);
+  a18=(a03*a18);
+  a22=(a22+a18);
+  a18=2.;
+  a18=(a18/a01);
+  a21=(a21*a18);
+  a22=(a22+a21);
+  a05=(a05-a22);
+  if (res[1]!=0) res[1][0]=a05;
+  a05=(a11*a19);
+  a05=(a10*a05);
+  a22=(a11*a20);
+  a22=(a09*a22);
+  a05=(a05-a22);
+  a05=(a02*a05);
+  a19=(a09*a19);
+  a19=(a12*a19);
+  a20=(a10*a20);
+  a20=(a12*a20);
+  a19=(a19+a20);
+  a05=(a05-a19);
+  if (res[1]!=0) res[1][1]=a05;
+  a01=(a12/a01);
+  a05=(a09*a01);
+  a19=(a00*a10);
+  a20=(a11*a19);
+  a05=(a05+a20);
+  a05=(2.*a05);
+  a05=(a14*a05);
+  a20=(a07*a05);
+  a20=(a06*a20);
+  a22=(a10*a01);
+  a00=(a00*a09);
+  a21=(a11*a00);
+  a22=(a22-a21);
+  a22=(2.*a22);
+  a14=(a14*a22);
+  a07=(a07*a14);
+  a07=(a04*a07);
+  a20=(a20-a07);
+  a20=(a02*a20);
+  a04=(a04*a05);
+  a04=(a03*a04);
+  a06=(a06*a14);
+  a03=(a03*a06);
+  a04=(a04+a03);
+  a20=(a20-a04);
+  if (res[1]!=0) res[1][2]=a20;
+  a20=(a08*a01);
+  a04=(a11*a05);
+  a20=(a20+a04);
+  a20=(a10*a20);
+  a16=(a16*a00);
+  a20=(a20-a16);
+  a17=(a17*a19);
+  a01=(a13*a01);
+  a11=(a11*a14);
+  a01=(a01+a11);
+  a01=(a09*a01);
+  a17=(a17+a01);
+  a20=(a20-a17);
+  a02=(a02*a20);
+  a08=(a08*a19);
+  a09=(a09*a05);
+  a08=(a08+a09);
+  a08=(a12*a08);
+  a10=(a10*a14);
+  a13=(a13*a00);
+  a10=(a10-a13);
+  a12=(a12*a10);
+  a08=(a08+a12);
+  a02=(a02-a08);
+  if (res[1]!=0) res[1][3]=a02;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_jacobian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f1(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_jacobian_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_residual_jacobian_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_residual_jacobian_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void double_pendulum_residual_jacobian_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_residual_jacobian_n_in(void) { return 5;}
+
+CASADI_SYMBOL_EXPORT casadi_int double_pendulum_residual_jacobian_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real double_pendulum_residual_jacobian_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_residual_jacobian_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "z";
+    case 1: return "x";
+    case 2: return "u";
+    case 3: return "p";
+    case 4: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* double_pendulum_residual_jacobian_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "r";
+    case 1: return "drdz";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_residual_jacobian_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    case 4: return casadi_s4;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_residual_jacobian_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s5;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_jacobian_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int double_pendulum_residual_jacobian_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* double_pendulum_jacobian:(z[2],x[4],u[0],p[5],h)->(drdz[2x2]) */
+static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   a00=5.0000000000000000e-01;
@@ -427,7 +706,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_jacobian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f1(arg, res, iw, w, mem);
+  return casadi_f2(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_checkout(void) {
@@ -506,7 +785,7 @@ CASADI_SYMBOL_EXPORT int double_pendulum_jacobian_work_bytes(casadi_int *sz_arg,
 }
 
 /* double_pendulum_invariants:(z[2],x[4],u[0],p[5],h)->(inv) */
-static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
   a00=arg[0]? arg[0][0] : 0;
@@ -572,7 +851,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_invariants(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f2(arg, res, iw, w, mem);
+  return casadi_f3(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_invariants_checkout(void) {
@@ -651,7 +930,7 @@ CASADI_SYMBOL_EXPORT int double_pendulum_invariants_work_bytes(casadi_int *sz_ar
 }
 
 /* double_pendulum_init:(d[4],p[5],h)->(x0[4],zg0[2],cons[0]) */
-static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14;
   a00=arg[0]? arg[0][0] : 0;
@@ -713,7 +992,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f3(arg, res, iw, w, mem);
+  return casadi_f4(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int double_pendulum_init_checkout(void) {

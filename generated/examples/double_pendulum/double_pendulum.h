@@ -35,6 +35,24 @@ int double_pendulum_residual_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, 
 #define double_pendulum_residual_SZ_RES 3
 #define double_pendulum_residual_SZ_IW 0
 #define double_pendulum_residual_SZ_W 0
+int double_pendulum_residual_jacobian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int double_pendulum_residual_jacobian_checkout(void);
+void double_pendulum_residual_jacobian_release(int mem);
+void double_pendulum_residual_jacobian_incref(void);
+void double_pendulum_residual_jacobian_decref(void);
+casadi_int double_pendulum_residual_jacobian_n_in(void);
+casadi_int double_pendulum_residual_jacobian_n_out(void);
+casadi_real double_pendulum_residual_jacobian_default_in(casadi_int i);
+const char* double_pendulum_residual_jacobian_name_in(casadi_int i);
+const char* double_pendulum_residual_jacobian_name_out(casadi_int i);
+const casadi_int* double_pendulum_residual_jacobian_sparsity_in(casadi_int i);
+const casadi_int* double_pendulum_residual_jacobian_sparsity_out(casadi_int i);
+int double_pendulum_residual_jacobian_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int double_pendulum_residual_jacobian_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define double_pendulum_residual_jacobian_SZ_ARG 5
+#define double_pendulum_residual_jacobian_SZ_RES 2
+#define double_pendulum_residual_jacobian_SZ_IW 0
+#define double_pendulum_residual_jacobian_SZ_W 0
 int double_pendulum_jacobian(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int double_pendulum_jacobian_checkout(void);
 void double_pendulum_jacobian_release(int mem);

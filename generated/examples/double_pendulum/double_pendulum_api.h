@@ -15,7 +15,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_TOL 1e-12
 #define DOUBLE_PENDULUM_MAX_ITER 50
 
-#define DOUBLE_PENDULUM_CARRY 13
+#define DOUBLE_PENDULUM_CARRY 20
 
 /* the whole run: -1 when every step met tol, else the first failed step */
 long long double_pendulum_run(long long n, const double* x0, const double* zg0, const double* U, const double* P, double h, double tol, long long max_iter, double* X, double* Z, double* R, double* INV, long long* NIT, double* TOL);
@@ -26,6 +26,8 @@ long long double_pendulum_run_carry(long long n, const double* x0, const double*
 
 /* z[2], x[4], u[0], p[5], h[1] -> r[2], x_next[4], zg_next[2] (dense, column-major); 0 on success */
 int double_pendulum_residual_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* r, casadi_real* x_next, casadi_real* zg_next);
+/* z[2], x[4], u[0], p[5], h[1] -> r[2], drdz[4] (dense, column-major); 0 on success */
+int double_pendulum_residual_jacobian_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* r, casadi_real* drdz);
 /* z[2], x[4], u[0], p[5], h[1] -> drdz[4] (dense, column-major); 0 on success */
 int double_pendulum_jacobian_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* drdz);
 /* z[2], x[4], u[0], p[5], h[1] -> inv[1] (dense, column-major); 0 on success */
