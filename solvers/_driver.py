@@ -34,9 +34,9 @@ NHIST = 4
 
 def carry_size(nz: int) -> int:
     """Doubles of the state ``<name>_run_carry`` hands from call to call (``DMECH_CARRY`` in
-    solvers/templates/run_driver.c): the predictor's last NHIST errors, their count, the degree
-    of their extrapolation, a flag, the round-off floor, the row weights, the pivots and the LU
-    factors of the Newton matrix."""
+    solvers/templates/run_driver.c): the backward differences of the predictor's last NHIST
+    errors, their count, the degree of their extrapolation, a flag, the round-off floor, the row
+    weights, the pivots and the LU factors of the Newton matrix."""
     return nz * nz + (NHIST + 2) * nz + 4
 
 

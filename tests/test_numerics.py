@@ -40,6 +40,33 @@ def test_library_holds_only_what_the_driver_calls(tmp_path):
     assert np.allclose(np.asarray(x_next).ravel(), np.asarray(sim.functions.update(z, x, [], p, 0.05)).ravel(),
                        rtol=1e-14, atol=1e-13)
     assert np.allclose(np.asarray(r).ravel(), np.asarray(sim.residual(z, x, [], p, 0.05)).ravel(), rtol=0, atol=0)
+    # the first iterate's fused call gives the same residual and Jacobian as the separate ones
+    r2, J2 = sim.library.external("double_pendulum_residual_jacobian")(z, x, [], p, 0.05)
+    J = sim.library.external("double_pendulum_jacobian")(z, x, [], p, 0.05)
+    assert np.allclose(np.asarray(r2), np.asarray(r), rtol=1e-15, atol=1e-15)
+    assert np.allclose(np.asarray(J2), np.asarray(J), rtol=1e-15, atol=1e-15)
+
+
+def test_newton_first_guess_extrapolates_and_every_step_is_corrected():
+    """The driver's first guess extrapolates the predictor's past errors (up to degree 3): on a
+    smooth double-pendulum run most steps need one Newton correction (2.2 per step with the
+    last error alone, 1.33 measured), never none (an accepted extrapolation would leave an error
+    of one sign at every step), and the result is the VM's (fast_newton from the plain predictor)."""
+    ex = derive.models.double_pendulum()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    kw = dict(q0=[1.0, 0.5], v0=[0.3, -0.2], h=0.01, steps=2000, params=ex.params)
+    c = solvers.compile(eqs).run(**kw)
+    nit = np.asarray(c.extra["newton_iterations"])
+    assert nit.min() >= 1 and nit.mean() < 1.6, (nit.min(), nit.mean())
+    vm = solvers.compile(eqs, backend="vm").run(**kw)
+    assert np.abs(c["q"] - vm["q"]).max() < 1e-10
+
+
+def test_carry_layout_matches_the_template():
+    text = resources.files("solvers").joinpath("templates", "run_driver.c").read_text()
+    assert f"#define DMECH_NHIST {solvers._driver.NHIST}\n" in text
+    assert "#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 4)" in text
+    assert solvers._driver.carry_size(3) == 9 + (solvers._driver.NHIST + 2) * 3 + 4
 
 
 def test_jacobian_in_column_blocks_equals_the_whole(tmp_path):

@@ -182,15 +182,16 @@ static void dmech_lu_solve(const double* A, const int* piv, double* b) {
   }
 }
 
-/* g = the value at the next step of the polynomial of degree m - 1 through the last m errors
-   eh[0] (newest) .. eh[m-1]: sum_i (-1)^i C(m, i + 1) eh[i]; zero for m = 0. */
-static void dmech_extrapolate(double eh[][NZ + 1], int m, double* g) {
-  static const double c[DMECH_NHIST + 1][DMECH_NHIST] = {
-      {0}, {1}, {2, -1}, {3, -3, 1}, {4, -6, 4, -1}};
+/* The predictor's errors e_k are kept as backward differences at the last step,
+   D[j] = nabla^j e (D[0] = e_{k-1}, D[1] = e_{k-1} - e_{k-2}, ...): the polynomial of degree m - 1
+   through the last m errors takes the value D[0] + ... + D[m-1] at the next step (Newton's
+   backward formula). dmech_push_error adds a new error e. */
+static void dmech_push_error(double D[][NZ + 1], const double* e) {
   int i, j;
-  for (i = 0; i < NZ; ++i) g[i] = 0.0;
-  for (j = 0; j < m; ++j)
-    for (i = 0; i < NZ; ++i) g[i] += c[m][j] * eh[j][i];
+  for (i = 0; i < NZ; ++i) {
+    double t = e[i], old;
+    for (j = 0; j < DMECH_NHIST; ++j) { old = D[j][i]; D[j][i] = t; t -= old; }
+  }
 }
 
 /* Work space shared by the generated functions of one run (nothing static: re-entrant). */
@@ -248,11 +249,12 @@ static double dmech_measure(const double* r, const double* w) {
    converged, -2 if memory allocation failed, else the index k of the first failed step; its
    outputs are written (later ones are not) and NIT[k] = -code with a DMECH_* failure code.
    <name>_run_carry is the same with E (DMECH_CARRY doubles, in and out; NULL: none) carrying
-   what one step hands to the next between calls: E[0..NZ-1] the predictor's last error, E[NZ]
-   != 0 when it is set, E[NZ+1] != 0 when the Newton matrix's factors are kept (DMECH_KEEP_JAC),
-   E[NZ+2] their round-off floor, then the row weights (NZ), the pivots (NZ) and the factors
-   (NZ*NZ). A run continued in calls that pass the same E is bit-identical to one call;
-   <name>_run starts every call without it.
+   what one step hands to the next between calls: E[0..H*NZ-1] the backward differences of the
+   predictor's last H = DMECH_NHIST errors (NZ each), then at e = E + H*NZ: e[0] how many errors
+   are known, e[1] the degree of extrapolation, e[2] != 0 when the Newton matrix's factors are
+   kept (DMECH_KEEP_JAC), e[3] their round-off floor, then the row weights (NZ), the pivots (NZ)
+   and the factors (NZ*NZ). Zeros: nothing carried. A run continued in calls that pass the same E
+   is bit-identical to one call; <name>_run starts every call without it.
 
    With DMECH_KEEP_JAC (chosen by dmech where the Jacobian and its LU cost more than a few
    residuals: large systems) a step starts with the factors of the last step instead of a new
@@ -266,21 +268,21 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
   dmech_work wk;
   long long k, it, fail = -1;
   int i, j, code = 0;
-  double *J, r_[NZ + 1], zg[NZ + 1], w_[NZ + 1], ones[NZ + 1], pk[NZ + 1], g_[NZ + 1];
-  double eh[DMECH_NHIST][NZ + 1], zsave[NZ + 1], xsave[NX + 1], gsave[NZ + 1], floor_kept = 0.0;
+  double *J, r_[NZ + 1], zg[NZ + 1], w_[NZ + 1], ones[NZ + 1], pk[NZ + 1], g_[NZ + 1], e_[NZ + 1];
+  double D[DMECH_NHIST][NZ + 1], zsave[NZ + 1], xsave[NX + 1], gsave[NZ + 1], floor_kept = 0.0;
   int piv[NZ + 1], nh = 0, order = 0, kept = 0;
   J = (double*) malloc(sizeof(double) * (NZ * NZ + 1));
   if (!dmech_work_alloc(&wk) || !J) { dmech_work_free(&wk); free(J); return -2; }
   memcpy(X, x0, sizeof(double) * NX);
   memcpy(zg, zg0, sizeof(double) * NZ);
-  memset(eh, 0, sizeof eh);
+  memset(D, 0, sizeof D);
   memset(zsave, 0, sizeof zsave); memset(xsave, 0, sizeof xsave); memset(gsave, 0, sizeof gsave);
   if (E) {
     const double* e = E + DMECH_NHIST * NZ;
     nh = (int) e[0];
     order = (int) e[1];
     if (nh < 0 || nh > DMECH_NHIST || order < 0 || order > nh) nh = order = 0;   /* not ours */
-    for (j = 0; j < nh; ++j) memcpy(eh[j], E + j * NZ, sizeof(double) * NZ);
+    for (j = 0; j < nh; ++j) memcpy(D[j], E + j * NZ, sizeof(double) * NZ);
     if (DMECH_KEEP_JAC && e[2] != 0.0) {
       kept = 1;
       floor_kept = e[3];
@@ -300,12 +302,15 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
        will make, extrapolated from the errors e_j = z_j - p_j it made at the last `order` steps
        by a polynomial of degree order - 1 (order = 1: the last error; for positions that gives
        3 z_{k-1} - 3 z_{k-2} + z_{k-3}). Each extra degree raises the guess's order by one where
-       the unknowns are smooth in t, and costs nothing else; `order` is the one whose guess
-       would have been best at the last step (small steps: high, large or rough ones: low).
+       the unknowns are smooth in t, and costs nothing else; `order` is the highest degree up to
+       which each one more halved the error of the last step's guess (DMECH_EXTRAP_GAIN), so
+       small steps extrapolate far and large or rough ones little.
        If Newton fails from it, the step is retried from pk alone, so the extrapolation can
        cost iterations but never a failure. */
     memcpy(pk, zg, sizeof(double) * NZ);
-    dmech_extrapolate(eh, order, g_);
+    for (i = 0; i < NZ; ++i) g_[i] = 0.0;
+    for (j = 0; j < order; ++j)
+      for (i = 0; i < NZ; ++i) g_[i] += D[j][i];
     wk.arg[0] = z; wk.arg[1] = X + k * NX; wk.arg[2] = U + k * NU; wk.arg[3] = P; wk.arg[4] = &h;
     for (attempt = order ? 0 : 1; attempt < 2; ++attempt) {
       fresh = 0; polished = 0; rn = 0.0; thr = tol; rprev = 0.0; rbest = DBL_MAX; itbest = 0;
@@ -414,19 +419,18 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
     }
     if (!code) {             /* the new error, and the degree of extrapolation for the next step */
       double last = 0.0;
-      for (j = 0, order = 0; j <= nh; ++j) {
+      for (i = 0; i < NZ; ++i) g_[i] = e_[i] = z[i] - pk[i];
+      for (j = 0, order = 0; j <= nh; ++j) {         /* g_: the error of degree j's guess */
         double m = 0.0;
-        dmech_extrapolate(eh, j, g_);
-        for (i = 0; i < NZ; ++i) {
-          double d = dmech_abs(z[i] - pk[i] - g_[i]);
-          if (d > m) m = d;
-        }
+        if (j > 0)
+          for (i = 0; i < NZ; ++i) g_[i] -= D[j - 1][i];
+        for (i = 0; i < NZ; ++i)
+          if (dmech_abs(g_[i]) > m) m = dmech_abs(g_[i]);
         if (j > 0 && !(m <= DMECH_EXTRAP_GAIN * last)) break;   /* each degree must gain */
         order = j;
         last = m;
       }
-      memmove(eh[1], eh[0], sizeof(double) * (DMECH_NHIST - 1) * (NZ + 1));
-      for (i = 0; i < NZ; ++i) eh[0][i] = z[i] - pk[i];
+      dmech_push_error(D, e_);
       if (nh < DMECH_NHIST) ++nh;
     } else nh = order = 0;
     kept = DMECH_KEEP_JAC && !code && have_jac;
@@ -444,7 +448,7 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
   }
   if (E) {
     double* e = E + DMECH_NHIST * NZ;
-    for (j = 0; j < DMECH_NHIST; ++j) memcpy(E + j * NZ, eh[j], sizeof(double) * NZ);
+    for (j = 0; j < DMECH_NHIST; ++j) memcpy(E + j * NZ, D[j], sizeof(double) * NZ);
     e[0] = nh;
     e[1] = order;
     e[2] = kept ? 1.0 : 0.0;
