@@ -62,6 +62,25 @@ def test_newton_first_guess_extrapolates_and_every_step_is_corrected():
     assert np.abs(c["q"] - vm["q"]).max() < 1e-10
 
 
+def test_default_tol_run_stays_at_the_round_off_run():
+    """A long run at the default tol follows the run to round-off (tol below it: accepted where
+    Newton stagnates): every step takes a Newton correction, so the per-step errors left are
+    round-off, not an accepted extrapolation's error of one sign. Sled, Dirac (+) midpoint,
+    2e5 steps: 1.6e-8 in q; 1.1e-5 when first guesses within tol were accepted uncorrected."""
+    sled = NH.chaplygin_sled()
+    eqs = derive.lagrange_dirac(sled.model, "midpoint", "+")
+    init = {f"{n}0": np.zeros(s) for n, s in eqs.initial_data.sizes.items()}
+    init["q0"] = np.array([3.0, -2.0, 0.7])
+    init["v0"] = np.array([np.cos(0.7), np.sin(0.7), 0.4]) * 0.8
+    kw = dict(h=0.002, steps=200_000, params=sled.params, **init)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # tol 1e-15 is below round-off on purpose
+        ref = solvers.compile(eqs, tol=1e-15).run(**kw)
+    tr = solvers.compile(eqs).run(**kw)
+    assert np.asarray(tr.extra["newton_iterations"]).min() >= 1
+    assert np.abs(tr["q"] - ref["q"]).max() < 1e-7
+
+
 def test_carry_layout_matches_the_template():
     text = resources.files("solvers").joinpath("templates", "run_driver.c").read_text()
     assert f"#define DMECH_NHIST {solvers._driver.NHIST}\n" in text
