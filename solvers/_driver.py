@@ -35,9 +35,10 @@ NHIST = 4
 def carry_size(nz: int) -> int:
     """Doubles of the state ``<name>_run_carry`` hands from call to call (``DMECH_CARRY`` in
     solvers/templates/run_driver.c): the backward differences of the predictor's last NHIST
-    errors, their count, the degree of their extrapolation, a flag, the round-off floor, the row
-    weights, the pivots and the LU factors of the Newton matrix."""
-    return nz * nz + (NHIST + 2) * nz + 4
+    errors, their count, the degree of their extrapolation, two flags (factors present, last
+    first guess within tol), the round-off floor, the row weights, the pivots and the LU factors
+    of the Newton matrix."""
+    return nz * nz + (NHIST + 2) * nz + 5
 
 
 def failure_reason(code: int) -> str:

@@ -25,7 +25,7 @@ def test_header_declares_every_function_and_the_run(exported):
     info = json.loads((folder / "manifest.json").read_text())
     api = (folder / f"{eqs.name}_api.h").read_text()
     assert re.search(rf"\b{eqs.name}_run\s*\(", api) and re.search(rf"\b{eqs.name}_run_carry\s*\(", api)
-    assert re.search(rf"#define {eqs.name.upper()}_CARRY {2 * 2 + 6 * 2 + 4}\n", api)
+    assert re.search(rf"#define {eqs.name.upper()}_CARRY {2 * 2 + 6 * 2 + 5}\n", api)
     for fn in info["functions"]:
         assert re.search(rf"\bint {fn}_eval\(", api), fn
     assert set(info["files"]) <= {p.name for p in folder.iterdir()}

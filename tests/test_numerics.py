@@ -84,8 +84,8 @@ def test_default_tol_run_stays_at_the_round_off_run():
 def test_carry_layout_matches_the_template():
     text = resources.files("solvers").joinpath("templates", "run_driver.c").read_text()
     assert f"#define DMECH_NHIST {solvers._driver.NHIST}\n" in text
-    assert "#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 4)" in text
-    assert solvers._driver.carry_size(3) == 9 + (solvers._driver.NHIST + 2) * 3 + 4
+    assert "#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 5)" in text
+    assert solvers._driver.carry_size(3) == 9 + (solvers._driver.NHIST + 2) * 3 + 5
 
 
 def test_jacobian_in_column_blocks_equals_the_whole(tmp_path):

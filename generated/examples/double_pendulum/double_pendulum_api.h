@@ -15,7 +15,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_TOL 1e-12
 #define DOUBLE_PENDULUM_MAX_ITER 50
 
-#define DOUBLE_PENDULUM_CARRY 20
+#define DOUBLE_PENDULUM_CARRY 21
 
 /* the whole run: -1 when every step met tol, else the first failed step */
 long long double_pendulum_run(long long n, const double* x0, const double* zg0, const double* U, const double* P, double h, double tol, long long max_iter, double* X, double* Z, double* R, double* INV, long long* NIT, double* TOL);

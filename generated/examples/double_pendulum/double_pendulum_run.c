@@ -85,7 +85,7 @@ long long double_pendulum_run_carry(long long n, const double* x0, const double*
 #define DMECH_EXTRAP_GAIN 0.5   /* a degree is used if it was this much better than the one below */
 #endif
 /* doubles of the state <name>_run_carry carries between calls (see there) */
-#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 4)
+#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 5)
 
 #ifndef casadi_real
 #define casadi_real double
@@ -267,14 +267,16 @@ static double dmech_measure(const double* r, const double* w) {
    <name>_run_carry is the same with E (DMECH_CARRY doubles, in and out; NULL: none) carrying
    what one step hands to the next between calls: E[0..H*NZ-1] the backward differences of the
    predictor's last H = DMECH_NHIST errors (NZ each), then at e = E + H*NZ: e[0] how many errors
-   are known, e[1] the degree of extrapolation, e[2] != 0 when the Newton matrix's factors are
-   kept (DMECH_KEEP_JAC), e[3] their round-off floor, then the row weights (NZ), the pivots (NZ)
-   and the factors (NZ*NZ). Zeros: nothing carried. A run continued in calls that pass the same E
-   is bit-identical to one call; <name>_run starts every call without it.
+   are known, e[1] the degree of extrapolation, e[2] != 0 when the Newton matrix's factors of the
+   last step are there, e[3] their round-off floor, e[4] != 0 when the last step's first guess
+   met tol, then the row weights (NZ), the pivots (NZ) and the factors (NZ*NZ). Zeros: nothing
+   carried. A run continued in calls that pass the same E is bit-identical to one call;
+   <name>_run starts every call without it.
 
    With DMECH_KEEP_JAC (chosen by dmech where the Jacobian and its LU cost more than a few
    residuals: large systems) a step starts with the factors of the last step instead of a new
-   Jacobian, and refactorises when they contract the residual less than 1/DMECH_KEEP_RATE =
+   Jacobian (without it, so does a step after one whose first guess already met tol: its one
+   correction needs no new Jacobian), and refactorises when they contract the residual less than 1/DMECH_KEEP_RATE =
    100-fold per iteration (10-fold for factors of the step itself), the simplified Newton
    method of implicit Runge-Kutta codes. */
 long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, const double* U,
@@ -286,25 +288,27 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
   int i, j, code = 0;
   double *J, r_[NZ + 1], zg[NZ + 1], w_[NZ + 1], ones[NZ + 1], pk[NZ + 1], g_[NZ + 1], e_[NZ + 1];
   double D[DMECH_NHIST][NZ + 1], zsave[NZ + 1], xsave[NX + 1], gsave[NZ + 1], floor_kept = 0.0;
-  int piv[NZ + 1], nh = 0, order = 0, kept = 0;
+  int piv[NZ + 1], nh = 0, order = 0, kept = 0, guess_ok = 0;
   J = (double*) malloc(sizeof(double) * (NZ * NZ + 1));
   if (!dmech_work_alloc(&wk) || !J) { dmech_work_free(&wk); free(J); return -2; }
   memcpy(X, x0, sizeof(double) * NX);
   memcpy(zg, zg0, sizeof(double) * NZ);
   memset(D, 0, sizeof D);
   memset(zsave, 0, sizeof zsave); memset(xsave, 0, sizeof xsave); memset(gsave, 0, sizeof gsave);
+  memset(piv, 0, sizeof piv); memset(w_, 0, sizeof w_);
   if (E) {
     const double* e = E + DMECH_NHIST * NZ;
     nh = (int) e[0];
     order = (int) e[1];
     if (nh < 0 || nh > DMECH_NHIST || order < 0 || order > nh) nh = order = 0;   /* not ours */
     for (j = 0; j < nh; ++j) memcpy(D[j], E + j * NZ, sizeof(double) * NZ);
-    if (DMECH_KEEP_JAC && e[2] != 0.0) {
+    guess_ok = e[4] != 0.0;
+    if (e[2] != 0.0) {
       kept = 1;
       floor_kept = e[3];
-      memcpy(w_, e + 4, sizeof(double) * NZ);
-      for (i = 0; i < NZ; ++i) piv[i] = (int) e[NZ + 4 + i];
-      memcpy(J, e + 2 * NZ + 4, sizeof(double) * NZ * NZ);
+      memcpy(w_, e + 5, sizeof(double) * NZ);
+      for (i = 0; i < NZ; ++i) piv[i] = (int) e[NZ + 5 + i];
+      memcpy(J, e + 2 * NZ + 5, sizeof(double) * NZ * NZ);
     }
   }
   for (i = 0; i < NZ; ++i) ones[i] = 1.0;
@@ -332,7 +336,9 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
       fresh = 0; polished = 0; rn = 0.0; thr = tol; rprev = 0.0; rbest = DBL_MAX; itbest = 0;
       rsave = DBL_MAX;
       for (i = 0; i < NZ; ++i) z[i] = attempt ? pk[i] : pk[i] + g_[i];
-      have_jac = stale = kept && !attempt;           /* the last step's factors (DMECH_KEEP_JAC) */
+      /* the last step's factors: always with DMECH_KEEP_JAC, else after a step whose first
+         guess already met tol (its correction needs no new Jacobian) */
+      have_jac = stale = kept && !attempt && (DMECH_KEEP_JAC || guess_ok);
       if (have_jac) floor_ = floor_kept;
       else {
         floor_ = 0.0;
@@ -358,6 +364,7 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
         if (!dmech_all_finite(r_, NZ)) { code = DMECH_NONFINITE_RES; break; }
         rn = dmech_measure(r_, w_);
         if (rn <= 0.5 * rbest) { rbest = rn; itbest = it; }
+        if (it == 0 && !attempt) guess_ok = rn <= thr;
         /* every step takes at least one Newton correction: a first guess that already meets tol
            is still an extrapolation, whose error (up to tol at every step, and of one sign on a
            smooth solution) would add up over a long run; one correction takes it to round-off.
@@ -449,7 +456,7 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
       dmech_push_error(D, e_);
       if (nh < DMECH_NHIST) ++nh;
     } else nh = order = 0;
-    kept = DMECH_KEEP_JAC && !code && have_jac;
+    kept = !code && have_jac;              /* J holds factors of this step (or an earlier one) */
     floor_kept = floor_;
     R[k] = rn;
     TOL[k] = thr;
@@ -469,10 +476,11 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
     e[1] = order;
     e[2] = kept ? 1.0 : 0.0;
     e[3] = floor_kept;
+    e[4] = guess_ok ? 1.0 : 0.0;
     if (kept) {
-      memcpy(e + 4, w_, sizeof(double) * NZ);
-      for (i = 0; i < NZ; ++i) e[NZ + 4 + i] = (double) piv[i];
-      memcpy(e + 2 * NZ + 4, J, sizeof(double) * NZ * NZ);
+      memcpy(e + 5, w_, sizeof(double) * NZ);
+      for (i = 0; i < NZ; ++i) e[NZ + 5 + i] = (double) piv[i];
+      memcpy(e + 2 * NZ + 5, J, sizeof(double) * NZ * NZ);
     }
   }
   dmech_work_free(&wk);
