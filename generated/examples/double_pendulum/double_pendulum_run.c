@@ -332,7 +332,7 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
     for (j = 0; j < order; ++j)
       for (i = 0; i < NZ; ++i) g_[i] += D[j][i];
     wk.arg[0] = z; wk.arg[1] = X + k * NX; wk.arg[2] = U + k * NU; wk.arg[3] = P; wk.arg[4] = &h;
-    for (attempt = order ? 0 : 1; attempt < 2; ++attempt) {
+    for (attempt = 0; attempt < (order ? 2 : 1); ++attempt) {   /* (order 0: the guess is pk) */
       fresh = 0; polished = 0; rn = 0.0; thr = tol; rprev = 0.0; rbest = DBL_MAX; itbest = 0;
       rsave = DBL_MAX;
       for (i = 0; i < NZ; ++i) z[i] = attempt ? pk[i] : pk[i] + g_[i];
@@ -370,7 +370,9 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
            smooth solution) would add up over a long run; one correction takes it to round-off.
            So the Newton matrix is also evaluated and factorised at step 0, and a singular system
            is reported even when the first guess solves it (e.g. a zero mass matrix). */
-        if (rn <= thr && it > 0) {
+        /* (a correction with factors of an earlier step counts if it contracted tenfold, or
+           reached the round-off floor; else the factors are renewed and it is done again) */
+        if (rn <= thr && it > 0 && !(stale && rn > 0.1 * rprev && rn > floor_)) {
           /* accepted by the relative part only: one more correction with the factors at hand (a
              solve and a residual) takes the iterate to round-off, so that rtol costs no accuracy */
           if (polished || dmech_measure(r_, ones) <= tol) break;
