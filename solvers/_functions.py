@@ -82,7 +82,7 @@ class StepFunctions:
         """Whether the C driver evaluates each step's first residual and Jacobian as one call of
         ``<name>_residual_jacobian`` (``DMECH_RES_JAC``): where it refactorises at every step and
         the Jacobian is one function, both are needed at the first iterate and share most of their
-        work (the double pendulum's trigonometric terms: a step 11 % cheaper, 2026-12-24)."""
+        work (the double pendulum's trigonometric terms: a step 217 -> 175 ns, 2026-12-24)."""
         return self.residual_jacobian is not None and not self.jacobian_parts and not self.keep_jacobian
 
     def c_functions(self) -> list[ca.Function]:
