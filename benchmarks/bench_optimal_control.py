@@ -7,7 +7,8 @@ compiled NLP. The problem (Kelly, SIAM Review 59(4) 2017: cart 1 kg, pole 0.3 kg
 g = 9.81, T = 2 s, d = 1 m, |u| <= 20 N, |x| <= 2 m, minimise the integral of u^2) is solved with
 
 * dmech ``TrajectoryProblem``: the Galerkin DMOC (gauss2, gauss3; cold, or seeded from N/3 as
-  ``solve_refined`` does) and the midpoint DMOC (SX, Ipopt/MUMPS),
+  ``solve_refined`` does, or gauss3 seeded from a gauss2 solve at N/3) and the midpoint DMOC
+  (SX, Ipopt/MUMPS),
 * CasADi Opti, Hermite–Simpson (Kelly's transcription, u piecewise linear),
 * CasADi Opti, degree-3 Legendre collocation with u at the collocation points,
 
@@ -240,13 +241,15 @@ class _Dmech:
                 "ipopt_cpu": float(best.stats["t_proc_total"]), "ipopt_wall": float(best.stats["t_wall_total"]),
                 "variables": ocp.n_variables}
 
-    def run_refined(self, rule: str, N: int, ratio: int = 3, repeats: int = 3) -> dict:
+    def run_refined(self, rule: str, N: int, ratio: int = 3, repeats: int = 3, coarse_rule: str | None = None) -> dict:
         """Solve at N // ratio from the straight-line guess, then at N seeded (resampled, warm-started)
-        from it: ``solve_refined(params, [N // ratio, N])``'s two solves. The time is the sum of
-        both Ipopt calls (the fastest pair of ``repeats``); both NLP constructions are excluded."""
+        from it: ``solve_refined(params, [N // ratio, N])``'s two solves, or with ``coarse_rule``
+        the coarse level by another rule (``fine.solve(params, guess=coarse.solve(params))``; the
+        guess is resampled as curves in time, whatever the rule). The time is the sum of both Ipopt
+        calls (the fastest pair of ``repeats``); both NLP constructions are excluded."""
         Nc = max(N // ratio, 5)
         t0 = time.perf_counter()
-        coarse, fine = self.problem(rule, Nc), self.problem(rule, N)
+        coarse, fine = self.problem(coarse_rule or rule, Nc), self.problem(rule, N)
         build = time.perf_counter() - t0
         pairs, calls = [], []
         for _ in range(repeats):
@@ -276,6 +279,7 @@ SWEEPS = {
     "dmech Galerkin gauss2": [20, 40, 60, 80, 100, 120, 140, 160, 200, 240],
     "dmech Galerkin gauss3": [20, 30, 35, 40, 45, 50, 60, 70, 80, 90, 100, 120],
     "dmech gauss3, from N/3": [30, 35, 40, 45, 50, 60, 70, 80, 90, 100, 120],
+    "dmech gauss3, from gauss2 N/3": [30, 35, 40, 45, 50, 60, 70, 80, 90, 100, 120],
     "Opti Hermite-Simpson": [25, 50, 60, 75, 90, 100, 125, 150, 175, 200, 250, 300, 400],
     "Opti Legendre-3 (u collocated)": [10, 20, 30, 35, 40, 45, 50, 60, 70, 80, 90],
 }
@@ -283,6 +287,7 @@ SWEEPS = {
 QUICK = {
     "dmech Galerkin gauss3": [40, 45, 50, 60, 70, 80, 90, 100, 120],
     "dmech gauss3, from N/3": [40, 45, 50, 60, 70, 80, 90, 100, 120],
+    "dmech gauss3, from gauss2 N/3": [40, 45, 50, 60, 70, 80, 90, 100, 120],
     "Opti Hermite-Simpson": [60, 75, 90, 100, 150, 175, 200, 250],
     "Opti Legendre-3 (u collocated)": [35, 40, 45, 50, 60, 70, 80, 90],
 }
@@ -305,6 +310,7 @@ def equal_accuracy(repeats: int = 3, quick: bool = False) -> dict:
         "dmech Galerkin gauss2": lambda N: dm.run("gauss2", N, repeats),
         "dmech Galerkin gauss3": lambda N: dm.run("gauss3", N, repeats),
         "dmech gauss3, from N/3": lambda N: dm.run_refined("gauss3", N, 3, repeats),
+        "dmech gauss3, from gauss2 N/3": lambda N: dm.run_refined("gauss3", N, 3, repeats, coarse_rule="gauss2"),
         "Opti Hermite-Simpson": lambda N: _opti(hermite_simpson, N, repeats),
         "Opti Legendre-3 (u collocated)": lambda N: _opti(legendre_collocation, N, repeats, controls="collocated"),
     }
@@ -340,7 +346,7 @@ def equal_accuracy(repeats: int = 3, quick: bool = False) -> dict:
             return min(got) if got else None
         for key, what in (("ipopt_cpu", "CPU"), ("ipopt_wall", "wall")):
             for label, names in (("cold", ["dmech Galerkin gauss2", "dmech Galerkin gauss3"]),
-                                 ("from N/3", ["dmech gauss3, from N/3"])):
+                                 ("seeded", ["dmech gauss3, from N/3", "dmech gauss3, from gauss2 N/3"])):
                 d = best(names, key)
                 o = best(["Opti Hermite-Simpson", "Opti Legendre-3 (u collocated)"], key)
                 if d and o:
