@@ -115,3 +115,18 @@ def test_galerkin_from_a_model_and_bad_input(cart):
     with pytest.raises(derive.ModelError, match="holonomic"):
         solvers.ocp.GalerkinDMOC(derive.models.steered_knife_edge().model if hasattr(derive.models, "steered_knife_edge")
                                  else __import__("derive.models.optimal_control", fromlist=["x"]).steered_knife_edge().model)
+
+
+def test_gauss3_seeded_from_a_cheaper_gauss2_solve(cart):
+    """A gauss2 solution at N/3 seeds gauss3 at N (resampled as curves in time, whatever the rule):
+    the same optimum as the cold gauss3 solve, in fewer Ipopt iterations (the workflow
+    docs/optimal_control.md recommends for 1e-7)."""
+    g2, g3 = solvers.ocp.GalerkinDMOC(cart.model, "gauss2"), solvers.ocp.GalerkinDMOC(cart.model, "gauss3")
+    params = {s: KELLY[str(s)] for s in cart.model.params}
+    coarse = swing_up(cart, 15, g2).solve(params)
+    fine = swing_up(cart, 45, g3)
+    seeded, cold = fine.solve(params, guess=coarse), fine.solve(params)
+    assert seeded.success and cold.success
+    assert seeded.cost == pytest.approx(cold.cost, rel=1e-10)
+    assert np.abs(seeded.nodes["u"] - cold.nodes["u"]).max() <= 1e-6
+    assert seeded.iterations <= cold.iterations // 2
