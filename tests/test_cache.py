@@ -3,6 +3,7 @@ import json
 import multiprocessing as mp
 from pathlib import Path
 
+import pytest
 import sympy as sp
 
 import derive
@@ -32,7 +33,8 @@ def test_changed_equations_get_a_new_library(tmp_path):
 def test_corrupt_cache_entry_is_rebuilt(tmp_path):
     a = solvers.compile(_eqs(0.3), directory=tmp_path)
     (a.library.folder / "manifest.json").write_text("{ broken")
-    b = solvers.compile(_eqs(0.3), directory=tmp_path)
+    with pytest.warns(RuntimeWarning, match="corrupt or was altered"):
+        b = solvers.compile(_eqs(0.3), directory=tmp_path)
     assert json.loads((b.library.folder / "manifest.json").read_text())["hash"]
 
 
