@@ -85,6 +85,13 @@ def test_position_dmoc_builds_on_mx_too(cart):
     sol = problem(eqs, transcription=tr).solve(ex.params)
     assert sol.success and sol.cost == pytest.approx(ref.cost, rel=1e-10)
     assert np.abs(sol["u"] - ref["u"]).max() <= 1e-6
+    # a state bound: is q's row a decision variable? (the MX probe read the node matrix, whose
+    # momentum rows depend on the NLP parameters, and failed on them as free symbols)
+    x = eqs.state["q"][0]
+    tight = dict(bounds={eqs.inputs["u"][0]: (-20, 20), x: (-2, 1.1)})      # the optimum reaches 1.2
+    sx, mx = problem(eqs, **tight).solve(ex.params), problem(eqs, transcription=tr, **tight).solve(ex.params)
+    assert mx.success and mx.cost == pytest.approx(sx.cost, rel=1e-10) and sx.cost > ref.cost
+    assert sx["q"][:, 0].max() <= 1.1 + 1e-9 and np.abs(mx["q"] - sx["q"]).max() <= 1e-7
 
 
 def test_problem_pickles_and_solves_identically_in_a_spawned_process(cart):

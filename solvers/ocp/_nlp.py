@@ -101,13 +101,16 @@ class NLPBuilder:
         single = np.array([i for i in range(e.numel()) if np.count_nonzero(rows == i) == 1], dtype=int)
         if single.size:
             col = np.array([cols[rows == i][0] for i in single], dtype=int)
-            inputs = [w] + ([params] if params is not None else [])
-            f = ca.Function("probe", inputs, [e[list(single)]], {"allow_free": params is None})
+            sel = e[list(single)]
+            # the other symbols the entries read (the NLP parameters, e.g. h, before finish()
+            # knows them) take generic values too
+            others = [params] if params is not None else [s for s in ca.symvar(sel) if not ca.depends_on(w, s)]
+            f = ca.Function("probe", [w, *others], [sel])
             rng = np.random.default_rng(0)
             same = np.ones(single.size, dtype=bool)
             for _ in range(2):
                 a = rng.standard_normal(w.numel())
-                fa = np.asarray(f(a, *(rng.standard_normal(params.numel()) for _ in inputs[1:]))).reshape(-1)
+                fa = np.asarray(f(a, *(rng.standard_normal(o.shape) for o in others))).reshape(-1)
                 same &= fa == a[col]
             out[single[same]] = col[same]
         return out.reshape(expr.shape[1], expr.shape[0]).T
