@@ -116,8 +116,11 @@ class NLPBuilder:
         return out.reshape(expr.shape[1], expr.shape[0]).T
 
     def finish(self, objective: ca.SX, params: ca.SX, outputs: Mapping[str, ca.SX], *, name: str,
-               ipopt_options: Mapping, codegen: bool = False, manifest: Mapping | None = None) -> "NLP":
-        """Build the Ipopt solver. ``outputs`` are expressions of (w, p) the results are read from."""
+               ipopt_options: Mapping, codegen: bool = False, manifest: Mapping | None = None,
+               merge_subexpressions: bool = True) -> "NLP":
+        """Build the Ipopt solver. ``outputs`` are expressions of (w, p) the results are read from;
+        ``merge_subexpressions``: run CasADi's common-subexpression elimination on the SX objective
+        and constraints first (see ``Transcription.merge_subexpressions``)."""
         w = ca.vertcat(*self._parts)
         index = {w[i].name(): i for i in range(self.n)} if self.kind == "SX" else None
         lbx, ubx = np.full(self.n, -np.inf), np.full(self.n, np.inf)
@@ -135,7 +138,7 @@ class NLPBuilder:
         return NLP(w=w, p=params, f=objective, g=g, g_scaled=g_scaled, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
                    labels=list(self._labels), positions={k: self._positions(v, w, index, params) for k, v in outputs.items()},
                    output_names=names, unpack=unpack, name=name, ipopt_options=dict(ipopt_options),
-                   codegen=codegen, manifest=dict(manifest or {}))
+                   codegen=codegen, manifest=dict(manifest or {}), merge_subexpressions=merge_subexpressions)
 
 
 @dataclass
@@ -168,7 +171,7 @@ class NLP:
     """A built NLP: Ipopt solver(s), bounds, labels and the positions of the outputs in w."""
 
     def __init__(self, *, w, p, f, g, g_scaled, lbx, ubx, lbg, ubg, labels, positions, output_names, unpack, name,
-                 ipopt_options, codegen, manifest):
+                 ipopt_options, codegen, manifest, merge_subexpressions=True):
         self.w, self.p, self.f, self.gexpr = w, p, f, g
         self.lbx, self.ubx, self.lbg, self.ubg = lbx, ubx, lbg, ubg
         self.labels, self.positions, self.output_names = labels, positions, output_names
@@ -177,9 +180,9 @@ class NLP:
         self.ipopt_options = ipopt_options
         self.n_variables, self.n_constraints = int(w.numel()), int(g.numel())
         self.g = ca.Function("g", [w, p], [g])          # as labelled (for the violation report)
-        if isinstance(g_scaled, ca.SX):
-            # merge the subexpressions that the per-step maps duplicate (e.g. the update of step
-            # k - 1 inside the residual of step k): halves the Hessian graph and its evaluation
+        if merge_subexpressions and isinstance(g_scaled, ca.SX):
+            # merge the subexpressions that separately mapped per-step functions duplicate (e.g.
+            # the update of step k - 1 inside the residual of step k): it halved the Hessian graph
             f, g_scaled = ca.cse(f), ca.cse(g_scaled)
         self._nlp = {"x": w, "p": p, "f": f, "g": g_scaled}
         self.library = None

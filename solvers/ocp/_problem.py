@@ -220,7 +220,8 @@ class TrajectoryProblem:
         outputs = {"X": out.X, "Z": out.Z, "U": out.U, "D0": out.D0, "DN": out.DN, "H": H, "J": out.J} \
             | dict(out.guess)
         return nlp.finish(out.J, nlp_p, outputs, name=self.name, ipopt_options=self.ipopt_options,
-                          codegen=self.codegen, manifest={
+                          codegen=self.codegen,
+                          merge_subexpressions=getattr(self._method, "merge_subexpressions", True), manifest={
                               "kind": "trajectory optimisation NLP", "scheme": e.scheme, "rule": e.rule, "N": N,
                               "transcription": self.transcription})
 

@@ -55,7 +55,7 @@ from ._spec import ProblemSpec, StepSymbols, velocity_pairs, waist_structure
 from derive._time import TIME_BLOCK
 
 __all__ = ["Transcription", "Outputs", "WaistTranscription", "PositionDMOC", "StateUnknowns",
-           "waist_symbols", "block_offsets"]
+           "waist_symbols", "block_offsets", "residual_and_update"]
 
 #: Bound on |x_N - x_target|^2 for a group block whose final condition is imposed up to the normal
 #: space of its data constraints: inactive at the target (0), below the spurious critical points of
@@ -87,6 +87,17 @@ def waist_symbols(eqs: DiscreteEquations, velocities) -> StepSymbols:
                        time=() if eqs.time is None else (eqs.time,))
 
 
+def residual_and_update(f: StepFunctions) -> ca.Function:
+    """One step's residual and update as one function, (z, x, u, p, h) -> (r, x_next): the
+    quantities both read (a Galerkin step's node positions and velocities, L's derivatives there)
+    are built once per step in the NLP, so it needs no common-subexpression pass."""
+    args = [ca.SX.sym(f.residual.name_in(i), f.residual.sparsity_in(i)) for i in range(5)]
+    both = ca.cse(ca.vertcat(f.residual(*args), f.update(*args)))
+    nr = f.residual.size1_out(0)
+    return ca.Function("residual_update", args, [both[:nr], both[nr:]], [f.residual.name_in(i) for i in range(5)],
+                       ["r", "x_next"])
+
+
 def clock_time(e: DiscreteEquations, x, H):
     """t at the node with state ``x`` (t_0 + k h from the clock), as a CasADi expression."""
     return Translator({s: x[i] for i, s in enumerate(e.state.flat())} | {e.h: H})([e.clock])
@@ -100,6 +111,10 @@ class Transcription:
     """
 
     name = "custom"
+    #: merge common subexpressions of the objective and constraints (SX) before Ipopt builds
+    #: their derivatives: pays where the NLP evaluates a quantity more than once (e.g. a step's
+    #: update inside the next step's residual); the built-in transcriptions build each step once
+    merge_subexpressions = True
 
     def symbols(self, eqs: DiscreteEquations) -> StepSymbols:
         return waist_symbols(eqs, velocity_pairs(eqs, waist_structure(eqs)))
@@ -138,6 +153,8 @@ class WaistTranscription(Transcription):
     Subclasses implement :meth:`dynamics` (variables and dynamics constraints, returning the
     nodes X, unknowns Z and inputs U as expressions).
     """
+
+    merge_subexpressions = False    # each step's residual and update come from one function
 
     def cost_order(self, eqs: DiscreteEquations) -> int | None:
         # inputs held over the step and costs at the step midpoint: second order at best
@@ -393,19 +410,25 @@ class PositionDMOC(WaistTranscription):
             o = offsets[structure.clock]
             X[o, :] = ca.repmat(X0[o], 1, N + 1)
             X[o + 1, :] = ca.DM(np.arange(N + 1, dtype=float)).T
-        # eliminable blocks: node 0 from the initial data, node k+1 from update(k)
-        Pm, Hm = ca.repmat(P, 1, N), ca.repmat(H, 1, N)
-        upd = f.update.map(N)(Z, X[:, :N], U, Pm, Hm)
-        for s in structure.eliminable:
-            o, n = offsets[s], len(e.state[s])
-            X[o:o + n, :] = ca.horzcat(X0[o:o + n], upd[o:o + n, :])
+        # eliminable blocks: node 0 from the initial data, node k+1 from update(k); step k's
+        # residual reads them at node k, so the steps are assembled in order
+        E = [i for s in structure.eliminable for i in range(offsets[s], offsets[s] + len(e.state[s]))]
+        if E:
+            X[E, 0] = X0[E]
+        step = residual_and_update(f)
+        R = []
+        for k in range(N):
+            r, x_next = step(Z[:, k], X[:, k], U[:, k], P, H)
+            R.append(r)
+            if E:
+                X[E, k + 1] = x_next[E]
         s0_init = ca.vertcat(*[X0[offsets[s]:offsets[s] + len(e.state[s])] for s in carried])
         nlp.constrain(S0 - s0_init, 0, 0, "initial condition (carried blocks)")
         scale = None
         if self.scale_momentum_rows:
             mask = momentum_rows(e, f, structure)
             scale = H * ca.DM(mask) + ca.DM(1.0 - mask)
-        nlp.constrain(f.residual.map(N)(Z, X[:, :N], U, Pm, Hm), 0, 0, "dynamics residual", scale=scale)
+        nlp.constrain(ca.horzcat(*R), 0, 0, "dynamics residual", scale=scale)
         return X, Z, U
 
 
@@ -424,6 +447,7 @@ class StateUnknowns(WaistTranscription):
         X = ca.horzcat(Xs, Xl)
         nlp.constrain(Xs[:, 0] - X0, 0, 0, "initial condition")
         Pm, Hm = ca.repmat(P, 1, N), ca.repmat(H, 1, N)
-        nlp.constrain(f.residual.map(N)(Z, X[:, :N], U, Pm, Hm), 0, 0, "dynamics residual")
-        nlp.constrain(X[:, 1:] - f.update.map(N)(Z, X[:, :N], U, Pm, Hm), 0, 0, "dynamics update")
+        r, x_next = residual_and_update(f).map(N)(Z, X[:, :N], U, Pm, Hm)
+        nlp.constrain(r, 0, 0, "dynamics residual")
+        nlp.constrain(X[:, 1:] - x_next, 0, 0, "dynamics update")
         return X, Z, U
