@@ -22,9 +22,11 @@ from ._problem import DEFAULT_IPOPT_OPTIONS, TRANSCRIPTIONS, TrajectoryProblem
 from ._reference import CollocationReference, collocation_matrices, collocation_reference
 from ._result import OptimalControlSolution, OptimizationError
 from ._spec import ProblemSpec, StepSymbols, WaistStructure, waist_structure
-from ._transcription import Outputs, PositionDMOC, StateUnknowns, Transcription, WaistTranscription
+from ._transcription import (Outputs, PositionDMOC, StateUnknowns, Transcription, WaistTranscription,
+                             residual_and_update)
 
 __all__ = ["TrajectoryProblem", "OptimalControlSolution", "OptimizationError", "DEFAULT_IPOPT_OPTIONS",
            "TRANSCRIPTIONS", "Transcription", "GalerkinDMOC", "galerkin_equations", "GALERKIN_RULES", "WaistTranscription", "PositionDMOC", "StateUnknowns", "Outputs",
            "ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "NLPBuilder", "NLP", "SolveResult",
+           "residual_and_update",
            "collocation_reference", "CollocationReference", "collocation_matrices"]
