@@ -130,3 +130,11 @@ def test_gauss3_seeded_from_a_cheaper_gauss2_solve(cart):
     assert seeded.cost == pytest.approx(cold.cost, rel=1e-10)
     assert np.abs(seeded.nodes["u"] - cold.nodes["u"]).max() <= 1e-6
     assert seeded.iterations <= cold.iterations // 2
+    # the same from a Model-built problem, in one call
+    m, (u,), x = cart.model, cart.model.inputs, cart.model.q[0]
+    kw = dict(T=KELLY["T"], running_cost=u**2, initial={"q": [0, 0], "v": [0, 0]},
+              final={"q": [KELLY["d"], np.pi], "v": [0, 0]}, bounds={u: (-KELLY["umax"], KELLY["umax"]), x: (-2, 2)})
+    refined = solvers.TrajectoryProblem(m, rule="gauss2", N=15, **kw).solve(params).refine(45, rule="gauss3")
+    assert refined.transcription == "galerkin/gauss3" and refined.cost == pytest.approx(cold.cost, rel=1e-10)
+    with pytest.raises(ValueError, match="is for a Model"):
+        swing_up(cart, 15, g2).solve(params).refine(45, rule="gauss3")

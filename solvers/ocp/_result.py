@@ -86,13 +86,19 @@ class OptimalControlSolution:
     def N(self) -> int:
         return self.trajectory.steps
 
-    def refine(self, N: int, **solve_kw) -> "OptimalControlSolution":
+    def refine(self, N: int, *, rule: str | None = None, **solve_kw) -> "OptimalControlSolution":
         """The same problem solved with N steps, seeded from this solution (resampled in the
-        scheme's own variables, warm-started); ``solve_kw`` go to :meth:`TrajectoryProblem.solve`."""
+        scheme's own variables, warm-started); ``solve_kw`` go to :meth:`TrajectoryProblem.solve`.
+
+        ``rule``: for a problem built on a Model, solve with this Galerkin rule instead (e.g. a
+        gauss2 solution at N/3 seeds gauss3 at N: ``sol.refine(N, rule="gauss3")``, the fastest
+        way to a gauss3 optimum measured in docs/optimal_control.md).
+        """
         if self.recipe is None:
             raise ValueError("this solution does not know its problem; use problem.with_N(N).solve(params, guess=sol)")
         cls, system, args = self.recipe
-        problem = cls(system, **(dict(args) | {"N": int(N)}))
+        args = dict(args) | {"N": int(N)} | ({} if rule is None else {"rule": rule})
+        problem = cls(system, **args)
         return problem.solve(self.trajectory.params, guess=self, **solve_kw)
 
     def __repr__(self) -> str:
