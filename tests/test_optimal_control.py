@@ -148,6 +148,10 @@ def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
     (dict(bounds={sp.Symbol("zz"): (0, 1)}), "unknown symbols"),
     (dict(bounds={sp.Symbol("u", real=True): (1, 0)}), "empty"),
     (dict(running_cost=sp.Symbol("w") ** 2), "running_cost uses symbols"),
+    # look-alikes: a new Symbol('h') is not the internal step size, Symbol('x') without the
+    # model's assumptions not its coordinate; the error says so instead of listing 'h' as allowed
+    (dict(running_cost=sp.Symbol("h") ** 2), r"'h': same name as the problem's.*problem\.eqs\.h"),
+    (dict(bounds={sp.Symbol("x"): (-1, 1)}), r"'x': same name as the problem's"),
     (dict(transcription="shooting"), "transcription must be"),
 ])
 def test_bad_input_gives_clear_error(cart, change, match):

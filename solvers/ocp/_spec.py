@@ -212,11 +212,12 @@ class ProblemSpec:
             elif key in s.velocities:
                 self.path.append((key, *pair))
             else:
-                problems.append(str(key))
+                problems.append(key)
         if problems:
-            raise ValueError(f"bounds: unknown symbols {problems}; bounds apply to inputs {list(s.inputs)}, "
-                             f"state symbols {list(s.state)}, unknowns {list(s.unknowns)} or velocities "
-                             f"{list(s.velocities)}")
+            known = {*s.state, *s.unknowns, *s.inputs, *s.velocities}
+            raise ValueError(f"bounds: unknown symbols {[str(k) for k in problems]}; bounds apply to inputs "
+                             f"{list(s.inputs)}, state symbols {list(s.state)}, unknowns {list(s.unknowns)} or "
+                             f"velocities {list(s.velocities)}" + lookalike_hint(problems, known))
 
     def _check_path(self, constraints) -> list[tuple[sp.Expr, float, float]]:
         out = []
@@ -298,8 +299,21 @@ def boundary(eqs: DiscreteEquations, given: Mapping | None, which: str) -> np.nd
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
+def lookalike_hint(extra, allowed) -> str:
+    """For symbols that print like an allowed one but are other objects (a user's Symbol('h') is
+    not the equations' step size, an internal symbol no user symbol can alias; Symbol('x') without
+    the model's assumptions is not its x): say which, and where the right object is."""
+    names = {str(a): a for a in allowed}
+    same = sorted({str(e) for e in extra if str(e) in names})
+    if not same:
+        return ""
+    return (f". {', '.join(map(repr, same))}: same name as the problem's, but another sympy object; use the "
+            "problem's own symbols (the step size is problem.eqs.h; coordinates, velocities and inputs are "
+            "model.q, model.v, model.inputs or eqs.state / eqs.inputs), not new symbols of the same name")
+
+
 def check_symbols(expr: sp.Expr, where: str, allowed: set) -> None:
     extra = expr.free_symbols - allowed
     if extra:
         raise ValueError(f"{where} uses symbols {sorted(map(str, extra))} that are not available there; "
-                         f"allowed: {sorted(map(str, allowed))}")
+                         f"allowed: {sorted(map(str, allowed))}" + lookalike_hint(extra, allowed))
