@@ -251,9 +251,16 @@ def _pickled(target) -> bytes | None:
         return None
 
 
+#: the usual reason a spawned worker dies at once: the script that called sweep() re-runs its
+#: top level in every worker (spawn imports the main module) and starts processes there again
+_SPAWN_HINT = (" (the worker processes are spawned and import the main module: a script that calls "
+               "sweep() must guard its top level with `if __name__ == '__main__':`; or pass workers=1)")
+
+
 def _run_processes(blob: bytes, spec, payloads, workers: int, bar):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
     out = [None] * len(payloads)
     # spawn, not fork: CasADi's and the compile cache's threads and locks do not survive a fork
@@ -268,8 +275,16 @@ def _run_processes(blob: bytes, spec, payloads, workers: int, bar):
                 out[i] = f.result()
             except Exception as e:  # the worker died or the result did not pickle
                 n = len(next(iter(payloads[i].values())))
-                out[i] = {"__status__": (np.full(n, -1, dtype=np.int64), np.full(n, f"task failed: {_message(e)}"))}
+                why = _message(e)
+                if isinstance(e, BrokenProcessPool):
+                    why += _SPAWN_HINT
+                out[i] = {"__status__": (np.full(n, -1, dtype=np.int64), np.full(n, f"task failed: {why}"))}
             bar.update(1)
+    if all(r is not None and len(r) == 1 and _SPAWN_HINT in str(r["__status__"][1][0]) for r in out):
+        import warnings
+
+        warnings.warn("sweep: every task failed because its worker process died" + _SPAWN_HINT,
+                      RuntimeWarning, stacklevel=4)
     return out
 
 

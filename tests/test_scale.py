@@ -4,6 +4,8 @@ The cluster engine and pickling into other processes are in tests/test_scale_clu
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -310,3 +312,30 @@ def test_batch_round_off_warning_once_per_simulator(dp):
         for _ in range(3):
             sim.run_batch(q0=[[1.0, 0.5], [0.3, 0.1]], v0=[0.0, 0.0], h=H, steps=STEPS, params=ex.params)
     assert len([x for x in w if issubclass(x.category, solvers.AccuracyWarning)]) == 1
+
+
+def test_sweep_from_an_unguarded_script_says_why_its_workers_died(tmp_path):
+    """A script that calls sweep() at its top level, without `if __name__ == '__main__':`: the
+    spawned workers re-run it and die; the sweep records why in `error`, with the fix, and warns."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = tmp_path / "unguarded.py"
+    script.write_text(textwrap.dedent(f"""
+        import sys, warnings
+        sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r})
+        import solvers
+
+        def work(a):
+            return a * 2.0
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            ds = solvers.sweep(work, {{"a": [1.0, 2.0, 3.0]}}, workers=2, chunk_size=1)
+        print("ERROR:", ds.error.values[0])
+        print("WARNED:", any("__main__" in str(w.message) for w in caught))
+    """))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert "ERROR: task failed: BrokenProcessPool" in out.stdout and "if __name__ == '__main__':" in out.stdout
+    assert "WARNED: True" in out.stdout

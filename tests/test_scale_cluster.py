@@ -61,3 +61,24 @@ def test_compiled_simulator_pickles_into_a_spawned_process(client, dp):
     pid, q = client.submit(remote, sim, pure=False).result()
     assert pid != __import__("os").getpid()
     assert np.array_equal(q, sim.run(**kw)["q"])
+
+
+@pytest.mark.slow
+def test_cluster_sweep_of_a_trajectory_problem(client):
+    """A TrajectoryProblem pickles (its recipe, rebuilt on the worker): the same optima on the
+    cluster as in this process, with continuation too; only the solve times differ."""
+    ex = derive.models.cart_pole()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    (u,) = eqs.inputs["u"]
+    ocp = solvers.TrajectoryProblem(eqs, N=20, T=2.0, running_cost=u**2, initial={"q": [0, 0], "v": [0, 0]},
+                                    final={"q": [1.0, np.pi], "v": [0, 0]}, bounds={u: (-30, 30)})
+    grid = {"m2": [0.3, 0.33, 0.36]}
+    here = solvers.sweep(ocp, grid, params=ex.params)
+    there = solvers.sweep(ocp, grid, params=ex.params, client=client)
+    assert there.drop_vars("solve_time").identical(here.drop_vars("solve_time"))
+    # continuation may reach another local optimum than the cold solves (here at m2 = 0.36, N = 20:
+    # 67.946 from 0.33 against 68.095 cold); the cluster's chain is the embedded chain
+    chained = solvers.sweep(ocp, grid, params=ex.params, client=client, continuation="m2")
+    local = solvers.sweep(ocp, grid, params=ex.params, continuation="m2")
+    assert (chained.success == 1).all()
+    assert chained.drop_vars("solve_time").identical(local.drop_vars("solve_time"))
