@@ -114,6 +114,7 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         fixed["params"] = {str(k): v for k, v in fixed["params"].items()}
     spec = SweepSpec(kind, keys, fixed, reduce, continuation is not None)
     _check_keys(target, spec)
+    _check_values(spec, values)
     M = int(np.prod(shape))
     order = _member_order(shape, dims, continuation)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1):
@@ -195,6 +196,20 @@ def _check_keys(target, spec: SweepSpec) -> None:
                          f"of {eqs.name!r}; choose from {choices}")
 
 
+def _check_values(spec: SweepSpec, values: Mapping[str, np.ndarray]) -> None:
+    """Parameters and initial data take real numbers: strings, booleans, complex or object values
+    are refused before any work (NaN and inf are a member's failure, recorded like a Newton
+    failure). A callable's keyword arguments may be anything."""
+    if spec.kind == "callable":
+        return
+    for key, v in values.items():
+        a = np.asarray(v)
+        if a.dtype.kind not in "iuf":
+            what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "strings"}.get(a.dtype.kind,
+                                                                                           f"{a.dtype} values")
+            raise ValueError(f"swept {key!r} takes real numbers, got {what}: {a.ravel()[:4].tolist()}")
+
+
 def _member_order(shape, dims, continuation) -> np.ndarray:
     """Members in the order tasks take them: continuation chains contiguous, in grid order."""
     M = int(np.prod(shape))
@@ -218,7 +233,7 @@ def _chunks(order, M, spec, workers, chunk_size, shape, dims, continuation) -> l
         chunk_size = max(1, math.ceil(M / (4 * workers)))
         if spec.kind == "simulator":  # bound a task's memory: ~2·10^6 steps
             chunk_size = max(1, min(chunk_size, 2_000_000 // max(int(spec.fixed.get("steps", 1)), 1)))
-    if not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
+    if isinstance(chunk_size, bool) or not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     return [order[i:i + chunk_size] for i in range(0, M, int(chunk_size))]
 

@@ -191,6 +191,15 @@ def test_sweep_records_failures_instead_of_raising(dp, sims):
     assert ds.error.values[2] == "ZeroDivisionError: a = 2 is not allowed" and ds.y.shape == (4, 3)
     with pytest.raises(ValueError, match="not a parameter or initial data"):
         solvers.sweep(sims["c"], {"gravity": [1.0]}, q0=[0, 0], v0=[0, 0], h=H, steps=5, params=ex.params)
+    # values of the wrong type are the whole sweep's error, before any work (they were recorded
+    # per member as "could not convert string to float", and booleans ran as 1.0 and 0.0)
+    kw = dict(q0=[0, 0], v0=[0, 0], h=H, steps=5, params=ex.params)
+    with pytest.raises(ValueError, match="swept 'g' takes real numbers, got strings"):
+        solvers.sweep(sims["c"], {"g": ["9.81", "1.6"]}, **kw)
+    with pytest.raises(ValueError, match="swept 'q0\\[0\\]' takes real numbers, got booleans"):
+        solvers.sweep(sims["c"], {"q0[0]": [True, False]}, **kw)
+    with pytest.raises(ValueError, match="chunk_size must be a positive integer, got True"):
+        solvers.sweep(sims["c"], {"g": [9.81, 1.6]}, chunk_size=True, **kw)
 
 
 def _point_work(a, b):
