@@ -16,7 +16,7 @@ import sympy as sp
 
 from derive import ModelError
 
-__all__ = ["ParamBinder", "bind_params"]
+__all__ = ["ParamBinder", "bind_params", "real_array"]
 
 
 class ParamBinder:
@@ -137,3 +137,36 @@ def bind_params(symbols: Sequence[sp.Symbol], params: Mapping | None, what: str)
     binder = ParamBinder(symbols, what)
     given, vec = binder.bind(params)
     return dict(zip(binder.names, given)), vec
+
+
+def real_array(value, what: str) -> np.ndarray:
+    """``value`` as a float array; strings, booleans and complex values are refused, also inside a
+    list (numpy would read ``["1"]`` as 1.0 and ``True`` as 1.0, where a parameter given as "1"
+    or True is refused)."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{what} must be numbers, got the string {value!r}")
+    try:
+        raw = np.asarray(value)
+    except ValueError as e:   # ragged
+        raise ValueError(f"{what} must be real numbers ({e})") from None
+    if raw.dtype.kind in "US" or (raw.dtype == object and any(isinstance(x, (str, bytes)) for x in raw.flat)):
+        raise TypeError(f"{what} must be numbers, got strings in {value!r}")
+    if raw.dtype.kind == "c" or (raw.dtype == object and any(isinstance(x, complex) for x in raw.flat)):
+        raise TypeError(f"{what} must be real numbers, got complex values in {value!r}")
+    if raw.dtype.kind == "b" or (raw.dtype.kind in "iufO" and _has_bool(value)):
+        raise TypeError(f"{what} must be numbers, got booleans in {value!r}")
+    try:
+        return raw.astype(float, copy=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what} must be real numbers ({e})") from None
+
+
+def _has_bool(value) -> bool:
+    """A boolean anywhere in nested lists/tuples or an object array (numpy reads [True, 0] as [1, 0])."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool(x) for x in value)
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        return any(_has_bool(x) for x in value.flat)
+    return False

@@ -29,6 +29,7 @@ from ._export import export_c, exported_functions, manifest
 from ._progress import AccuracyWarning, progress_bar, warn_once
 from ._functions import StepFunctions, build_functions
 from ._params import ParamBinder
+from ._params import real_array as _floats
 from derive._errors import DmechError
 
 __all__ = ["compile", "export_c", "Simulator", "Trajectory", "SolverError", "driver_source"]
@@ -306,25 +307,6 @@ def _positive_real(value, what: str) -> float:
 def _finite(a: np.ndarray) -> bool:
     """All entries finite (one reduction; the entry-wise test only when the sum overflows)."""
     return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
-
-
-def _floats(value, what: str) -> np.ndarray:
-    """``value`` as a float array; strings are refused, also inside a list (numpy would read
-    ``["1"]`` as 1.0, where a parameter given as "1" is refused)."""
-    if isinstance(value, (str, bytes)):
-        raise TypeError(f"{what} must be numbers, got the string {value!r}")
-    try:
-        raw = np.asarray(value)
-    except ValueError as e:   # ragged
-        raise ValueError(f"{what} must be real numbers ({e})") from None
-    if raw.dtype.kind in "US" or (raw.dtype == object and any(isinstance(x, (str, bytes)) for x in raw.flat)):
-        raise TypeError(f"{what} must be numbers, got strings in {value!r}")
-    if raw.dtype.kind == "c" or (raw.dtype == object and any(isinstance(x, complex) for x in raw.flat)):
-        raise TypeError(f"{what} must be real numbers, got complex values in {value!r}")
-    try:
-        return raw.astype(float, copy=False)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{what} must be real numbers ({e})") from None
 
 
 def _vector(value, size: int, what: str, finite: bool = True) -> np.ndarray:
@@ -683,8 +665,9 @@ class Simulator:
         for n, size in blocks:
             val = given[n]
             t = type(val)
-            try:   # lists and tuples of exactly ``size`` floats or ints go straight in (ctypes checks both)
-                if t is not list and t is not tuple:
+            try:   # lists and tuples of exactly ``size`` floats or ints go straight in (ctypes checks both;
+                # booleans, which ctypes would read as 0 and 1, take the full check, which refuses them)
+                if (t is not list and t is not tuple) or bool in map(type, val):
                     raise TypeError
                 arr[at + i:at + i + size] = val
             except (TypeError, ValueError, OverflowError):   # arrays, other shapes, strings: the full check

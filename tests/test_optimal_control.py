@@ -153,6 +153,10 @@ def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
     (dict(running_cost=sp.Symbol("h") ** 2), r"'h': same name as the problem's.*problem\.eqs\.h"),
     (dict(bounds={sp.Symbol("x"): (-1, 1)}), r"'x': same name as the problem's"),
     (dict(transcription="shooting"), "transcription must be"),
+    # numbers only: "0" and True were read as 0.0 and 1.0
+    (dict(initial={"q": ["0", 0], "v": [0, 0]}), r"initial condition 'q' must be numbers, got strings"),
+    (dict(final={"q": [1, np.pi], "v": [True, 0]}), r"final condition 'v' must be numbers, got booleans"),
+    (dict(T=True), "T must be a positive final time"),
 ])
 def test_bad_input_gives_clear_error(cart, change, match):
     ex, eqs = cart
@@ -160,6 +164,20 @@ def test_bad_input_gives_clear_error(cart, change, match):
     N = kw.pop("N", 10)
     with pytest.raises(ValueError, match=match):
         swing_up(eqs, ex, N, **kw)
+
+
+def test_bad_solve_input_gives_clear_error(cart):
+    """Input guesses that are not finite numbers, and a fractional N for refine(), are refused with
+    the reason (a NaN guess ended in Ipopt's Invalid_Number_Detected, 20.5 was refined as 20)."""
+    ex, eqs = cart
+    ocp = swing_up(eqs, ex, 10)
+    with pytest.raises(TypeError, match="u guess must be numbers, got strings"):
+        ocp.solve(ex.params, u=["a"] * 10)
+    with pytest.raises(ValueError, match="u guess is not finite"):
+        ocp.solve(ex.params, u=np.full((10, 1), np.nan))
+    sol = ocp.solve(ex.params)
+    with pytest.raises(ValueError, match="N must be a positive integer number of steps, got 20.5"):
+        sol.refine(20.5)
 
 
 def test_moving_boundary_terminal_cost_path_constraint_and_velocity_bound(cart):

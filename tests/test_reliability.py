@@ -289,7 +289,8 @@ def test_argument_edges_are_refused():
     # numpy reads ["1"] as 1.0 and drops imaginary parts: both refused, in runs and batches
     compiled = solvers.compile(eqs)
     for kw, msg in [({"q0": ["1"]}, "got strings"), ({"q0": np.array([b"1"])}, "got strings"),
-                    ({"q0": [1.0 + 2.0j]}, "complex")]:
+                    ({"q0": [1.0 + 2.0j]}, "complex"), ({"q0": [True]}, "got booleans"),
+                    ({"q0": np.array([True])}, "got booleans")]:
         for run in (sim.run, compiled.run, compiled.run_batch):
             with pytest.raises(TypeError, match=msg):
                 run(**(ok | kw))

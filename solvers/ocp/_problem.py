@@ -18,7 +18,7 @@ import numpy as np
 from derive import DiscreteEquations, Model
 
 from .._functions import StepFunctions, build_functions
-from .._params import bind_params
+from .._params import bind_params, real_array
 from .._simulate import Simulator, SolverError, Trajectory
 from ._galerkin import GalerkinDMOC
 from ._nlp import NLP, NLPBuilder
@@ -323,7 +323,9 @@ class TrajectoryProblem:
 
     def _inputs_guess(self, u) -> np.ndarray:
         nu, N = len(self.spec.symbols.inputs), self.N
-        U = np.asarray(u, dtype=float)
+        U = real_array(u, "u guess")
+        if not np.isfinite(U).all():
+            raise ValueError("u guess is not finite (NaN or inf entries); give finite inputs, or leave u out")
         if U.shape == (nu,):
             U = np.tile(U[:, None], (1, N))
         elif U.shape == (N, nu):

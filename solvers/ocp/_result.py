@@ -97,7 +97,7 @@ class OptimalControlSolution:
         if self.recipe is None:
             raise ValueError("this solution does not know its problem; use problem.with_N(N).solve(params, guess=sol)")
         cls, system, args = self.recipe
-        args = dict(args) | {"N": int(N)} | ({} if rule is None else {"rule": rule})
+        args = dict(args) | {"N": N} | ({} if rule is None else {"rule": rule})   # N checked there
         problem = cls(system, **args)
         return problem.solve(self.trajectory.params, guess=self, **solve_kw)
 

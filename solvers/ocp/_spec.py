@@ -20,6 +20,8 @@ from derive import DiscreteEquations
 from derive._errors import no_strings
 from derive._time import CLOCK_BLOCK, TIME_BLOCK
 
+from .._params import real_array
+
 __all__ = ["ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "bounds_pair"]
 
 
@@ -250,6 +252,8 @@ def check_horizon(N) -> int:
 
 
 def check_time(T) -> tuple[bool, tuple[float, float]]:
+    if isinstance(T, (bool, np.bool_)):
+        raise ValueError(f"T must be a positive final time or a pair (T_min, T_max), got {T!r}")
     if not np.isscalar(T):
         T_bounds = bounds_pair("T", T)
         if not T_bounds[0] > 0:
@@ -288,9 +292,9 @@ def boundary(eqs: DiscreteEquations, given: Mapping | None, which: str) -> np.nd
             parts.append(np.full(size, np.nan))
             continue
         try:
-            a = np.asarray(given[name], dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            raise ValueError(f"{which} condition {name!r} must be numbers, got {given[name]!r}") from None
+            a = real_array(given[name], f"{which} condition {name!r}").reshape(-1)
+        except TypeError as e:   # strings, booleans, complex values
+            raise ValueError(str(e)) from None
         if a.size != size:
             raise ValueError(f"{which} condition {name!r} has {a.size} entries, expected {size}")
         if np.any(np.isinf(a)):
