@@ -165,6 +165,7 @@ class History:
     @classmethod
     def continuous(cls, segment, theta: sp.Symbol) -> "History":
         """A history whose value at 0 is the segment's value at theta = 0 (a C([-r, 0]) history)."""
+        no_strings((segment, theta), "History.continuous")   # before sp.Matrix, which would sympify them
         seg = sp.Matrix(segment) if not isinstance(segment, (sp.Basic, int, float)) else sp.Matrix([segment])
         return cls(value0=seg.subs(theta, 0), segment=seg, theta=theta)
 

@@ -34,7 +34,7 @@ from derive._model import ModelError
 from derive._rfde import History, LinearRFDE, _integrability_problem, _split, breakpoints
 
 from ._codegen import build_library
-from ._params import bind_params
+from ._params import bind_params, real_array
 from ._translate import Translator
 from derive._errors import DmechError, no_strings
 
@@ -314,9 +314,9 @@ class RFDESolver:
         if type(h) is float and type(T) in (int, float) and 0 < h < math.inf and 0 < T < math.inf:  # fast path
             return h, int(math.ceil(T / h - 1e-9))
         problems = []
-        if not (isinstance(h, (int, float, np.floating)) and math.isfinite(h) and h > 0):
+        if isinstance(h, (bool, np.bool_)) or not (isinstance(h, (int, float, np.floating)) and math.isfinite(h) and h > 0):
             problems.append(f"h must be a positive finite number, got {h!r}")
-        if not (isinstance(T, (int, float, np.floating, sp.Rational)) and float(T) > 0):
+        if isinstance(T, (bool, np.bool_)) or not (isinstance(T, (int, float, np.floating, sp.Rational)) and float(T) > 0):
             problems.append(f"T must be a positive number, got {T!r}")
         if problems:
             raise ModelError("solve_rfde", problems)
@@ -486,7 +486,7 @@ class RFDESolution:
 
     def __call__(self, tt) -> np.ndarray:
         """x at times tt (any shape; result shape tt.shape + (n,)): history for t < 0, phi(0) at 0."""
-        tt = np.asarray(tt, dtype=float)
+        tt = real_array(tt, "t")
         flat = tt.reshape(-1)
         n = self.x.shape[1]
         out = np.zeros((flat.size, n))
@@ -523,7 +523,7 @@ class FundamentalMatrix:
         return self.columns[0].T
 
     def __call__(self, tt) -> np.ndarray:
-        tt = np.asarray(tt, dtype=float)
+        tt = real_array(tt, "t")
         out = np.stack([c(np.maximum(tt, 0.0)) for c in self.columns], axis=-1)  # column i = X e_i
         return np.where((tt < 0)[..., None, None], 0.0, out)
 

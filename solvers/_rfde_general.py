@@ -36,6 +36,7 @@ from derive._model import ModelError
 from derive._rfde import History, LinearRFDE, breakpoints
 
 from ._codegen import build_library
+from ._params import real_array
 from ._rfde import RFDEError, _bind, _history_functions, _history_values, collocation
 
 __all__ = ["solve_rfde_general", "GeneralRFDESolution", "breaking_points"]
@@ -191,7 +192,7 @@ class GeneralRFDESolution:
 
     def __call__(self, tt) -> np.ndarray:
         """x at times tt (the history for t < 0; collocation polynomials inside the steps: order s + 1)."""
-        tt = np.asarray(tt, dtype=float)
+        tt = real_array(tt, "t")
         flat = tt.reshape(-1)
         n = self.x.shape[1]
         out = np.zeros((flat.size, n))
@@ -268,12 +269,12 @@ def _prepare(model, history, T, h, params, stages) -> dict:
     if model.distributed:
         problems.append("distributed delays are not supported here; use solvers.solve_rfde with an aligned mesh")
     rs = [float(r.subs(values)) for r, _ in model.delays]
-    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+    if isinstance(h, bool) or not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
         problems.append(f"h must be a positive number, got {h!r}")
     elif rs and h > min(rs) / 2:
         problems.append(f"h = {h} must be <= min r_j / 2 = {min(rs) / 2:.6g} so that every delayed value lies in "
                         "the computed past")
-    if not (isinstance(T, (int, float)) and T > 0):
+    if isinstance(T, bool) or not (isinstance(T, (int, float)) and T > 0):
         problems.append(f"T must be a positive number, got {T!r}")
     if problems:
         raise ModelError("solve_rfde_general", problems)

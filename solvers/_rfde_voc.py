@@ -18,6 +18,7 @@ import sympy as sp
 from derive._model import ModelError
 from derive._rfde import History, LinearRFDE
 
+from ._params import real_array
 from ._rfde import FundamentalMatrix, RFDESolution, _bind, compile_rfde
 
 __all__ = ["MpElement", "MpGrid", "riemann_partition", "mp_grid", "segment", "forcing_function", "voc_pointwise", "voc_mp"]
@@ -137,7 +138,7 @@ def forcing_function(model: LinearRFDE, params: Mapping | None = None):
     f = sp.lambdify(model.t, list(model.forcing.subs(values)), "numpy")
 
     def F(tt):
-        tt = np.asarray(tt, dtype=float)
+        tt = real_array(tt, "t")
         return np.stack([np.broadcast_to(np.asarray(v, dtype=float), tt.shape) for v in f(tt)], axis=-1)
     return F
 

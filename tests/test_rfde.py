@@ -209,13 +209,21 @@ def test_strings_are_refused_not_evaluated(tmp_path):
             LinearRFDE(**kwargs)
     with pytest.raises(TypeError, match="does not evaluate strings"):
         History(value0=[payload], segment=[0], theta=th)
+    with pytest.raises(TypeError, match="does not evaluate strings"):   # it ran the payload (sp.Matrix first)
+        History.continuous([payload], th)
     ex = negative_feedback()
     with pytest.raises(TypeError, match="does not evaluate strings"):
         solvers.solve_rfde(ex.model, ex.history, 1, 0.25, {a: payload})
     with pytest.raises(TypeError, match="does not evaluate strings"):
         method_of_steps(ex.model, ex.history, 1, params={a: payload})
     assert not target.exists()
-    solvers.solve_rfde(ex.model, ex.history, 1, 0.25, {"a": 1.0})  # parameter *names* as keys stay allowed
+    sol = solvers.solve_rfde(ex.model, ex.history, 1, 0.25, {"a": 1.0})  # parameter *names* as keys stay allowed
+    # numbers only: h=True and T=True ran as 1.0, a time "0.5" was read as 0.5
+    for h, T in ((True, 1), (0.25, True)):
+        with pytest.raises(derive.ModelError, match="must be a positive"):
+            solvers.solve_rfde(ex.model, ex.history, T, h, {a: 1.0})
+    with pytest.raises(TypeError, match="t must be numbers, got strings"):
+        sol(["0.5"])
 
 
 def test_errors_and_compiled_solvers_pickle():
