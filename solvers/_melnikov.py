@@ -33,6 +33,7 @@ from derive._melnikov import PlanarHamiltonian
 
 from ._melnikov_compile import MelnikovFunctions, build_melnikov_functions
 from ._melnikov_tail import accumulation_verdict, tail_coefficient
+from ._params import real_array
 from ._progress import progress
 from derive._errors import DmechError, no_strings
 
@@ -105,7 +106,7 @@ class SubharmonicMelnikov:
     simple: np.ndarray
 
     def __call__(self, tau) -> np.ndarray:
-        tau = np.asarray(tau, dtype=float)
+        tau = real_array(tau, "tau")
         out = np.full(tau.shape, self.coefficients.get(0, 0).real)
         for j, c in self.coefficients.items():
             if j > 0:
@@ -284,6 +285,8 @@ class MelnikovAnalysis:
             raise TypeError(f"model must be a derive.PlanarHamiltonian, got {type(model).__name__}")
         no_strings(list(params.values()), "parameter values")
         problems = [f"no value for parameter {s}" for s in model.params if s not in params]
+        problems += [f"parameter {k} = {v!r}: values must be real numbers, not booleans"
+                     for k, v in params.items() if isinstance(v, (bool, np.bool_))]
         extra = [str(k) for k in params if k not in model.params]
         if extra:
             problems.append(f"values given for symbols that are not parameters of the model: {extra}")
@@ -302,14 +305,14 @@ class MelnikovAnalysis:
                                                    radius=radius, steps=steps, shoot_steps=shoot_steps, backend=backend))
         self.p = np.array([float(params[s]) for s in model.params], dtype=float)
         self.nu = nu if nu is not None else 0.0
-        e = np.asarray(direction, dtype=float)
+        e = real_array(direction, "direction")
         if e.shape != (2,) or not np.linalg.norm(e) > 0:
             raise MelnikovError(f"direction must be a non-zero 2-vector, got {direction!r}")
         self.e = e / np.linalg.norm(e)
         self.f: MelnikovFunctions = build_melnikov_functions(model, steps=steps, shoot_steps=shoot_steps,
                                                              backend=backend)
         self._maps: dict = {}
-        self.centre, self.h_centre, self.s_h = self._find_centre(np.asarray(centre, dtype=float))
+        self.centre, self.h_centre, self.s_h = self._find_centre(real_array(centre, "centre"))
         self.sigma = -self.s_h   # minimum of H: clockwise (x1' = H_x2), maximum: counter-clockwise
         self.end = self._find_end(radius)
         self.r_end = self._r_of_h(np.array([self.end.alpha]), 0.0, self._ray_limit)[0] if self.end.kind == "separatrix" \
@@ -407,11 +410,7 @@ class MelnikovAnalysis:
         return r
 
     def _set_range(self, alpha_range):
-        lo_h, hi_h = self.h_centre, self.end.alpha
-        if self.parameter == "energy":
-            full = tuple(sorted((lo_h, hi_h)))
-        else:
-            full = (0.0, self.r_end)
+        full = self.family_interval()
         if alpha_range is None:
             if self.end.kind != "separatrix":
                 raise MelnikovError(f"{self.end.note}; give alpha_range=(a1, a2) inside {full} "
@@ -439,9 +438,27 @@ class MelnikovAnalysis:
                                 f"{full} ({self.end.note}); H has no centre family there")
         return (a1, a2)
 
+    def family_interval(self) -> tuple[float, float]:
+        """The values of the parameter (energy or amplitude) of the closed orbits around the centre:
+        from the centre to the family's end (a separatrix, or the search radius)."""
+        if self.parameter == "energy":
+            return tuple(sorted((self.h_centre, self.end.alpha)))
+        return (0.0, self.r_end)
+
     def r_of_alpha(self, alpha) -> np.ndarray:
-        """Where the orbit alpha crosses the section ray (distance from the centre)."""
-        alpha = np.atleast_1d(np.asarray(alpha, dtype=float))
+        """Where the orbit alpha crosses the section ray (distance from the centre).
+
+        Raises MelnikovError for a non-finite alpha or one outside the open :meth:`family_interval`
+        (no closed orbit of the family there: the root search on the ray stopped at its end and the
+        "period" of that point was meaningless, e.g. -2.4e8 above the Duffing well's separatrix).
+        """
+        alpha = np.atleast_1d(real_array(alpha, "alpha"))
+        lo, hi = self.family_interval()
+        bad = ~((alpha > lo) & (alpha < hi))     # the centre itself and the family's end excluded
+        if bad.any():
+            raise MelnikovError(f"alpha = {alpha[bad][:3].tolist()} is not the {self.parameter} of a closed orbit of "
+                                f"the family around the centre {np.round(self.centre, 12).tolist()}: it must lie in "
+                                f"{(lo, hi)} ({self.end.note}); alpha_range = {getattr(self, 'alpha_range', None)}")
         if self.parameter == "amplitude":
             return alpha.copy()
         return self._r_of_h(alpha, 0.0, self.r_end)

@@ -279,6 +279,24 @@ def test_bad_input():
         solvers.melnikov(ok, {nu: 1.0}, (1.0, 0.0), backend="vm")        # (1, 0) is the saddle
     with pytest.raises(solvers.MelnikovError, match="not inside the closed level sets"):
         solvers.melnikov(ok, {nu: 1.0}, (0.0, 0.0), alpha_range=(0.05, 0.3), backend="vm")   # saddle level 1/6
+    with pytest.raises(TypeError, match="centre must be numbers, got booleans"):
+        solvers.melnikov(ok, {nu: 1.0}, (False, 0.0), backend="vm")
+    with pytest.raises(ModelError, match="not booleans"):
+        solvers.melnikov(ok, {nu: True}, (0.0, 0.0), backend="vm")
+
+
+def test_queries_outside_the_family_are_refused(duffing):
+    """Above the separatrix (H > 0 for the Duffing well) there is no closed orbit of the family: the
+    period there came back as -2.4e8, and T(NaN) as a number. Now an error says where alpha must lie."""
+    lo, hi = duffing.family_interval()
+    assert (lo, hi) == pytest.approx((-0.25, 0.0))
+    for bad in (0.5, hi, lo - 0.1, np.nan):
+        for q in (duffing.period, duffing.period_derivative, duffing.period_error):
+            with pytest.raises(solvers.MelnikovError, match=r"is not the energy of a closed orbit.*must lie in"):
+                q([bad])
+    with pytest.raises(TypeError, match="alpha must be numbers, got strings"):
+        duffing.period(["-0.2"])
+    assert np.all(np.isfinite(duffing.period(np.linspace(*duffing.alpha_range, 3))))
 
 
 def test_queries_run_no_sympy_and_everything_pickles(duffing, tmp_path):
