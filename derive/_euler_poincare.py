@@ -32,7 +32,7 @@ import sympy as sp
 
 from ._equations import Blocks, DiscreteEquations, NamedFunction
 from ._group_maps import GroupMap
-from ._groups import MatrixGroup, Representation
+from ._groups import ORIENTATION_CHECK, MatrixGroup, Representation
 from ._model import ModelError, _velocity_hessian_singular
 from ._time import no_time_hint
 from ._rules import Rule, get_rule
@@ -532,6 +532,9 @@ def euler_poincare(model: ReducedModel, tau: GroupMap, rule: "str | Rule" = "lef
     if Q:
         invariants["position"] = Q(g) * eta
     consistency = {f"group constraint g0 in {G.name}": sp.Matrix([*G.fixed_violation(gsym), *G.defect(gsym)])}
+    orientation = G.orientation_defect(gsym)
+    if orientation.rows:   # R^T R = I holds for reflections too
+        consistency[f"{ORIENTATION_CHECK} in {G.name} (det R = +1)"] = orientation
 
     notes = (f"l^d_k = h [{b0} l(frame k) + {b1} l(frame k+1)], rule {rule_name}",
              "mu, pi: incoming momenta (dtau^{-1}_{-h xi_{k-1}})^* Xi_{k-1} + ..., see derive._euler_poincare",

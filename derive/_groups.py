@@ -44,6 +44,11 @@ def _vec(m: sp.Matrix) -> sp.Matrix:
     return sp.Matrix(list(m))
 
 
+#: name prefix of the initial-data check det R = +1 in ``DiscreteEquations.consistency``; the
+#: trajectory optimisation's final condition leaves it out of the group's normal space
+ORIENTATION_CHECK = "orientation of g0"
+
+
 @dataclass(frozen=True, eq=False)
 class MatrixGroup:
     """A matrix Lie group given by a basis of its Lie algebra.
@@ -236,6 +241,22 @@ class MatrixGroup:
             return sp.Matrix([D[i, j] for i in range(k) for j in range(i, k)])
         if f == "product":
             parts = [G.defect(b) for G, b in zip(self.factors, self.blocks(g))]
+            return sp.Matrix.vstack(*parts) if parts else sp.zeros(0, 1)
+        return sp.zeros(0, 1)
+
+    def orientation_defect(self, g: sp.Matrix) -> sp.Matrix:
+        """det R - 1 for every rotation block (SO(k), SE(k) and their products): zero on the group,
+        -2 on the other component of the orthogonal matrices (a reflection, which R^T R = I alone
+        lets through). Not a constraint of the manifold (its gradient lies in the span of the
+        orthogonality rows): a check of the initial data only."""
+        g = sp.Matrix(g)
+        f = self.family
+        if f in ("SO2", "SO3", "SE2", "SE3"):
+            k = {"SO2": 2, "SO3": 3, "SE2": 2, "SE3": 3}[f]
+            return sp.Matrix([g[:k, :k].det() - 1])
+        if f == "product":
+            parts = [G.orientation_defect(b) for G, b in zip(self.factors, self.blocks(g))]
+            parts = [m for m in parts if m.rows]
             return sp.Matrix.vstack(*parts) if parts else sp.zeros(0, 1)
         return sp.zeros(0, 1)
 

@@ -313,6 +313,15 @@ def test_bad_scheme_arguments():
     sim = solvers.compile(derive.euler_poincare(ex.model, derive.cayley(ex.model.group)), backend="vm")
     with pytest.raises(ValueError, match="group constraint g0 in SO3"):
         sim.run(g0=[[1, 0, 0], [0, 1, 0.1], [0, 0, 1]], omega0=[0, 0, 1], h=0.01, steps=2, params=ex.params)
+    # a reflection satisfies R^T R = I but is not in SO(3): it ran, on the other component of O(3)
+    for s_ in (sim, solvers.compile(derive.euler_poincare(ex.model, derive.cayley(ex.model.group)))):
+        with pytest.raises(ValueError, match=r"orientation of g0 in SO3 \(det R = \+1\): residual \[-2\.\]"):
+            s_.run(g0=np.diag([1.0, 1.0, -1.0]), omega0=[0, 0, 1], h=0.01, steps=2, params=ex.params)
+    pb = derive.models.planar_body_in_fluid()
+    se2 = solvers.compile(derive.euler_poincare(pb.model, derive.cayley(pb.model.group)), backend="vm")
+    with pytest.raises(ValueError, match="orientation of g0 in SE2"):
+        se2.run(g0=np.diag([-1.0, 1.0, 1.0]), xi0=[0.1, 0.2, 0], h=0.01, steps=2, params=pb.params)
+    assert se2.run(g0=np.eye(3), xi0=[0.1, 0.2, 0], h=0.01, steps=2, params=pb.params).steps == 2
 
 
 # -- SE(3) body with coupled rotation-translation under gravity (issues 13.5, 13.8) ----------------

@@ -52,6 +52,7 @@ from .._functions import StepFunctions
 from .._translate import Translator
 from ._nlp import NLPBuilder
 from ._spec import ProblemSpec, StepSymbols, velocity_pairs, waist_structure
+from derive._groups import ORIENTATION_CHECK
 from derive._time import TIME_BLOCK
 
 __all__ = ["Transcription", "Outputs", "WaistTranscription", "PositionDMOC", "StateUnknowns",
@@ -326,7 +327,9 @@ def final_normals(e: DiscreteEquations, f: StepFunctions, P, st) -> tuple[ca.Fun
     9 entries of R are free. The condition is imposed up to the normal space of those
     constraints at x_N, which leaves exactly the tangential conditions.
     """
-    cons = [c for m in e.consistency.values() for c in m]
+    # det R = +1 is checked on the initial data only: its gradient lies in the span of the
+    # orthogonality rows, a normal it would add twice
+    cons = [c for name, m in e.consistency.items() if not name.startswith(ORIENTATION_CHECK) for c in m]
     nx = f.sizes["x"]
     s_off = block_offsets(e.state)
     xs, Ps, Hs = ca.SX.sym("x", nx), ca.SX.sym("p", P.numel()), ca.SX.sym("h")
