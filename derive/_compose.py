@@ -26,6 +26,7 @@ from typing import Sequence
 
 import sympy as sp
 
+from ._errors import no_strings
 from ._equations import Blocks, DiscreteEquations
 from ._model import ModelError
 
@@ -85,6 +86,7 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
     >>> eqs.unknowns.names[:3], eqs.order
     (('omega_1', 'g_after1', 'mu_after1'), 4)
     """
+    no_strings(gammas, "compose(gammas=)")   # sympify would run a string as code
     gammas = [sp.nsimplify(g) if isinstance(g, float) else sp.sympify(g) for g in gammas]
     subs = list(steps) if isinstance(steps, (list, tuple)) else [steps] * len(gammas)
     what = f"compose({subs[0].name if subs else '?'!r})"

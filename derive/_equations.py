@@ -48,6 +48,10 @@ class Blocks:
 
     items: tuple[tuple[str, tuple[sp.Basic, ...]], ...] = ()
 
+    def __post_init__(self):
+        # entries built directly (not by of/from_pairs) are sympified later: no strings
+        no_strings([v for _, v in self.items], "Blocks entries")
+
     @classmethod
     def of(cls, **blocks) -> "Blocks":
         return cls.from_pairs(blocks.items())

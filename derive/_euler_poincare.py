@@ -67,6 +67,7 @@ class Advected:
     spatial: tuple[sp.Expr, ...]
 
     def __post_init__(self):
+        no_strings((self.symbols, self.spatial), f"Advected {self.name!r}")   # before sympify
         object.__setattr__(self, "symbols", tuple(self.symbols))
         object.__setattr__(self, "spatial", tuple(sp.sympify(s) for s in self.spatial))
 

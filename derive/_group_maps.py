@@ -26,7 +26,8 @@ from typing import Callable, Sequence
 
 import sympy as sp
 
-from ._groups import MatrixGroup, _se_basis, _so3_basis
+from ._errors import no_strings
+from ._groups import MatrixGroup, _mat, _se_basis, _so3_basis
 from ._model import ModelError
 
 __all__ = ["GroupMap", "cayley", "expmap", "group_map", "derive_dtau"]
@@ -73,7 +74,7 @@ class GroupMap:
     _cache: dict = field(default_factory=dict, repr=False)
 
     def _at(self, M: sp.Matrix, x) -> sp.Matrix:
-        x = list(x)
+        x = list(no_strings(x, f"{self.name}(x)"))   # sympify would run a string as code
         if len(x) != self.group.dim:
             raise ValueError(f"{self.name}: expected {self.group.dim} algebra coordinates, got {len(x)}")
         return M.xreplace(dict(zip(self.xi, [sp.sympify(v) for v in x])))
@@ -124,7 +125,7 @@ class GroupMap:
         kinds, _ = self._functions()
         if kind not in kinds:
             raise ValueError(f"{self.name}: no {kind!r} form; available: {sorted(kinds)}")
-        x = [sp.sympify(v) for v in x]
+        x = [sp.sympify(v) for v in no_strings(x, f"{self.name}.applied(x)")]
         (r, c), entries = kinds[kind]
         return sp.Matrix(r, c, lambda i, j: entries[i, j](*x) if isinstance(entries[i, j], sp.FunctionClass)
                          else entries[i, j])
@@ -149,7 +150,7 @@ class GroupMap:
     def dtau(self, x) -> sp.Matrix:
         """dtau_x, derived from tau by differentiation (explicit sympy; computed on first use)."""
         if self.dtau_functions is not None:   # user map: differentiate at the point, no simplification
-            x = [sp.sympify(v) for v in x]
+            x = [sp.sympify(v) for v in no_strings(x, f"{self.name}.dtau(x)")]
             return derive_dtau(self.group, self.tau_matrix, self.xi, at=dict(zip(self.xi, x)))
         if "dtau" not in self._cache:
             self._cache["dtau"] = derive_dtau(self.group, self.tau_matrix, self.xi)
@@ -535,14 +536,14 @@ def group_map(G: MatrixGroup, tau, xi: Sequence[sp.Symbol] | None = None, *, nam
         raise ModelError(what, [f"name {name!r} must be an identifier (it names generated functions)"])
     gen = _xi_symbols(G)
     if callable(tau) and not isinstance(tau, sp.MatrixBase):
-        T = sp.Matrix(tau(sp.Matrix(gen)))
+        T = _mat(tau(sp.Matrix(gen)), "tau(xi) returned by the callable")
     else:
         if xi is None:
             raise ModelError(what, ["tau is a Matrix: pass xi=, the algebra symbols it is written in"])
         xi = list(xi)
         if len(xi) != G.dim:
             raise ModelError(what, [f"{len(xi)} algebra symbols given; {G.name} has dimension {G.dim}"])
-        T = sp.Matrix(tau).xreplace(dict(zip(xi, gen)))
+        T = _mat(tau, what).xreplace(dict(zip(xi, gen)))
     if T.shape != (G.size, G.size):
         raise ModelError(what, [f"tau(xi) has shape {T.shape}; {G.name} elements are {G.size} x {G.size}"])
     extra = T.free_symbols - set(gen)

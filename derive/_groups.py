@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 
 import sympy as sp
 
+from ._errors import no_strings
 from ._model import ModelError
 
 __all__ = ["MatrixGroup", "Representation", "representation", "direct_sum",
@@ -42,6 +43,11 @@ def _unit(n: int, i: int, j: int) -> sp.Matrix:
 
 def _vec(m: sp.Matrix) -> sp.Matrix:
     return sp.Matrix(list(m))
+
+
+def _mat(x, what: str) -> sp.Matrix:
+    """sp.Matrix of a user's argument, strings refused first (sympify would run them as code)."""
+    return x if isinstance(x, sp.MatrixBase) else sp.Matrix(no_strings(x, what))
 
 
 #: name prefix of the initial-data check det R = +1 in ``DiscreteEquations.consistency``; the
@@ -89,6 +95,7 @@ class MatrixGroup:
     factors: tuple["MatrixGroup", ...] = ()
 
     def __post_init__(self):
+        no_strings((self.basis, self.fixed), f"MatrixGroup {self.name!r}")
         basis = tuple(sp.Matrix(b) for b in self.basis)
         object.__setattr__(self, "basis", basis)
         problems = []
@@ -143,7 +150,7 @@ class MatrixGroup:
 
     def element(self, free: Sequence[sp.Expr]) -> sp.Matrix:
         """The group matrix with the given free entries (row-major) and the fixed ones filled in."""
-        free = list(free)
+        free = list(no_strings(free, f"{self.name}.element"))
         if len(free) != len(self.free_entries):
             raise ValueError(f"{self.name} has {len(self.free_entries)} free entries, got {len(free)}")
         g = sp.zeros(self.size, self.size)
@@ -174,11 +181,11 @@ class MatrixGroup:
 
     def vee(self, X: sp.Matrix) -> sp.Matrix:
         """Coordinates of an algebra element X in the basis (X must lie in the algebra)."""
-        return (self._Bpinv * _vec(sp.Matrix(X))).applyfunc(sp.expand)
+        return (self._Bpinv * _vec(_mat(X, f"{self.name}.vee"))).applyfunc(sp.expand)
 
     def in_algebra_residual(self, X: sp.Matrix) -> sp.Matrix:
         """X - hat(vee(X)): zero iff X lies in the algebra."""
-        return sp.Matrix(X) - self.hat(self.vee(X))
+        return _mat(X, f"{self.name}.in_algebra_residual") - self.hat(self.vee(X))
 
     def bracket(self, x, y) -> sp.Matrix:
         """[x, y] in coordinates."""
@@ -196,7 +203,7 @@ class MatrixGroup:
         Closed forms for SO(3) (Ad_R = R) and SE(3) ([[R, 0], [hat(p) R, R]]) in their built-in
         bases: the generic products and expansion of symbolic 4 x 4 matrices cost a large share
         of an SE(3) derivation."""
-        g = sp.Matrix(g)
+        g = _mat(g, "a group element")
         if self.family == "SO3" and self.basis == _so3_basis():
             return g
         if self.family == "SE3" and self.basis == _se_basis(3):
@@ -213,7 +220,7 @@ class MatrixGroup:
     # -- closed forms ---------------------------------------------------------------------------
     def inverse(self, g: sp.Matrix) -> sp.Matrix:
         """g^{-1}, in closed form for the built-in families (valid on the group)."""
-        g = sp.Matrix(g)
+        g = _mat(g, "a group element")
         f = self.family
         if f in ("SO2", "SO3"):
             return g.T
@@ -232,7 +239,7 @@ class MatrixGroup:
 
     def defect(self, g: sp.Matrix) -> sp.Matrix:
         """Expressions that vanish on the group (orthogonality R^T R = I, upper triangle)."""
-        g = sp.Matrix(g)
+        g = _mat(g, "a group element")
         f = self.family
         if f in ("SO2", "SO3", "SE2", "SE3"):
             k = {"SO2": 2, "SO3": 3, "SE2": 2, "SE3": 3}[f]
@@ -249,7 +256,7 @@ class MatrixGroup:
         -2 on the other component of the orthogonal matrices (a reflection, which R^T R = I alone
         lets through). Not a constraint of the manifold (its gradient lies in the span of the
         orthogonality rows): a check of the initial data only."""
-        g = sp.Matrix(g)
+        g = _mat(g, "a group element")
         f = self.family
         if f in ("SO2", "SO3", "SE2", "SE3"):
             k = {"SO2": 2, "SO3": 3, "SE2": 2, "SE3": 3}[f]
@@ -426,15 +433,15 @@ class Representation:
         """rho(g) for a group matrix g: the action evaluated once on a generic element, then the
         entries of g substituted (so a user's ``g.inv()`` never meets g's actual, possibly
         Piecewise, entries)."""
-        g = sp.Matrix(g)
+        g = _mat(g, "a group element")
         if self.generic is None:
-            return sp.Matrix(self.action(g))
+            return _mat(self.action(g), "the representation's action")
         syms, rho = self.generic
         return rho.xreplace(dict(zip(syms, self.group.free_of(g))))
 
     def act(self, zeta, x) -> sp.Matrix:
         """zeta . x = sum_i zeta_i A_i x."""
-        x = sp.Matrix(list(x))
+        x = sp.Matrix(list(no_strings(x, "act(zeta, x)")))
         out = sp.zeros(self.dim, 1)
         for z, A in zip(zeta, self.algebra):
             out += z * (A * x)
@@ -442,12 +449,12 @@ class Representation:
 
     def diamond(self, kappa, x) -> sp.Matrix:
         """kappa <> x in the dual of the algebra: (kappa <> x)_i = -kappa^T A_i x."""
-        k, x = sp.Matrix(list(kappa)), sp.Matrix(list(x))
+        k, x = (sp.Matrix(list(no_strings(a, "diamond(kappa, x)"))) for a in (kappa, x))
         return sp.Matrix([-(k.T * A * x)[0, 0] for A in self.algebra])
 
     def cotangent_lift(self, g: sp.Matrix, p) -> sp.Matrix:
         """L*_g p = rho(g)^T p, so that <L*_g p, w> = <p, g . w>."""
-        return self(g).T * sp.Matrix(list(p))
+        return self(g).T * sp.Matrix(list(no_strings(p, "cotangent_lift(g, p)")))
 
     def __repr__(self) -> str:
         return f"Representation({self.name}, dim {self.dim})"
@@ -486,16 +493,17 @@ def representation(group: MatrixGroup, action: Callable[[sp.Matrix], sp.Matrix],
     what = f"representation {name!r} of {group.name}"
     problems = []
     e = group.identity
-    rho_e = sp.Matrix(action(e))
+    rho_e = _mat(action(e), "rho(g) returned by the action")
     if rho_e.rows != rho_e.cols:
         raise ModelError(what, [f"rho(g) must be square, got shape {rho_e.shape}"])
     dim = rho_e.rows
     if sp.simplify(rho_e - sp.eye(dim)) != sp.zeros(dim, dim):
         problems.append(f"rho(e) = {rho_e.tolist()} is not the identity")
     t = sp.Symbol("t_rep")
-    derived = [sp.Matrix(action(e + t * E)).diff(t).subs(t, 0).applyfunc(sp.simplify) for E in group.basis]
+    rho = "rho(g) returned by the action"
+    derived = [_mat(action(e + t * E), rho).diff(t).subs(t, 0).applyfunc(sp.simplify) for E in group.basis]
     if algebra is not None:
-        algebra = [sp.Matrix(A) for A in algebra]
+        algebra = [_mat(A, "representation(algebra=)") for A in algebra]
         if len(algebra) != group.dim:
             problems.append(f"{len(algebra)} algebra matrices given, the algebra has dimension {group.dim}")
         else:
@@ -507,7 +515,7 @@ def representation(group: MatrixGroup, action: Callable[[sp.Matrix], sp.Matrix],
     rng = random.Random(20250117)
     for _ in range(checks if not problems else 0):
         g1, g2 = group.random_element(rng), group.random_element(rng)
-        diff = sp.Matrix(action(g1 * g2)) - sp.Matrix(action(g1)) * sp.Matrix(action(g2))
+        diff = _mat(action(g1 * g2), rho) - _mat(action(g1), rho) * _mat(action(g2), rho)
         if sp.simplify(diff) != sp.zeros(dim, dim):
             problems.append("rho(g1 g2) != rho(g1) rho(g2) at random group elements: not a representation")
             break
@@ -528,7 +536,7 @@ def _generic_action(group: MatrixGroup, action) -> tuple:
                 return group.inverse(base)
             return super().inv(*args, **kwargs)
 
-    return syms, sp.Matrix(action(_Element(base)))
+    return syms, _mat(action(_Element(base)), "rho(g) returned by the action")
 
 
 def direct_sum(*reps: Representation) -> Representation:

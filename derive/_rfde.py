@@ -41,6 +41,7 @@ def _matrix(value, what: str, problems: list[str]) -> sp.Matrix | None:
 
 def _rational(x):
     """Floats to exact rationals (the exact solver and breakpoint arithmetic need exact numbers)."""
+    no_strings(x, "a number")   # sympify would run a string as code
     return sp.nsimplify(x, rational=True) if isinstance(x, (float, sp.Float)) else sp.sympify(x)
 
 
@@ -488,8 +489,10 @@ class StepsSolution:
 
 
 def _params_alias(params, values, where: str):
-    """``params``, or the deprecated ``values=`` spelling of it (a DeprecationWarning; both given: TypeError)."""
+    """``params``, or the deprecated ``values=`` spelling of it (a DeprecationWarning; both given: TypeError);
+    its values checked for strings (``.subs`` would sympify them, which runs them as code)."""
     if values is None:
+        no_strings(list(dict(params or {}).values()), f"{where} params")
         return params
     import warnings
 
@@ -497,6 +500,7 @@ def _params_alias(params, values, where: str):
                   stacklevel=3)
     if params is not None:
         raise TypeError(f"{where}: give params= only (values= is its deprecated spelling)")
+    no_strings(list(dict(values).values()), f"{where} values")
     return values
 
 

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import sympy as sp
 
+from ._errors import no_strings
+
 __all__ = ["Rule", "midpoint", "trapezoid", "left", "right", "gauss_legendre", "get_rule", "RULES"]
 
 
@@ -47,6 +49,7 @@ class Rule:
     reference: str
 
     def __post_init__(self):
+        no_strings((self.nodes, self.weights), f"Rule {self.name!r}")   # sympify would run a string as code
         if len(self.nodes) != len(self.weights) or not self.nodes:
             raise ValueError(f"rule {self.name}: nodes and weights must be non-empty and of equal length")
         if sp.simplify(sum(self.weights) - 1) != 0:

@@ -249,6 +249,7 @@ class RFDESolver:
     # -- mesh and history ----------------------------------------------------------------------
     def mesh(self, history: History, h: float, values: Mapping) -> dict:
         """Delay step counts m_j, kernel widths in steps, and M = r / h; checks the alignment."""
+        no_strings(list(dict(values).values()), "mesh values")   # .subs would run a string as code
         m = self.model
         q: dict[str, sp.Expr] = {}
         for j, (r, _) in enumerate(m.delays):
@@ -275,6 +276,7 @@ class RFDESolver:
 
     def history_term(self, history: History, h: float, M: int, values: Mapping, segs=None) -> np.ndarray:
         """H_{k,i} (M, s, n): what the history contributes at the stage times (k + c_i) h < r."""
+        no_strings(list(dict(values).values()), "history_term values")
         m, tab, n = self.model, self.tab, self.model.n
         tau = ((np.arange(M)[:, None] + tab.c[None, :]) * h).reshape(-1)  # (M s,)
         H = np.zeros((tau.size, n))

@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
+from derive._errors import no_strings
 from derive._model import ModelError
 from derive._rfde import History, LinearRFDE, breakpoints
 
@@ -123,6 +124,7 @@ def breaking_points(model: LinearRFDE, history: History, T: float, values: Mappi
     jumps c < 0 reaching t = c + r_j (order 1), the forcing's jumps (order 1); each delay shifts a
     point by r_j and raises its order by one.
     """
+    no_strings(list(dict(values).values()), "breaking_points values")   # .subs would run a string as code
     rs = [float(r.subs(values)) for r, _ in model.delays]
     th = history.theta
     rmax = max(rs)

@@ -16,7 +16,7 @@ from typing import Iterable, Mapping
 import casadi as ca
 import sympy as sp
 from derive._discrete_lagrangian import unevaluated_derivative
-from derive._errors import DmechError
+from derive._errors import DmechError, no_strings
 
 __all__ = ["Translator", "TranslationError"]
 
@@ -66,7 +66,7 @@ class Translator:
     # -- public --------------------------------------------------------------------------------
     def __call__(self, exprs: Iterable[sp.Basic]) -> ca.SX:
         """Translate a sequence of scalar expressions into an SX column vector."""
-        exprs = [sp.sympify(e) for e in exprs]
+        exprs = [sp.sympify(e) for e in no_strings(list(exprs), "an expression to compile")]   # no code
         self._scan(exprs)
         old = sys.getrecursionlimit()
         sys.setrecursionlimit(max(old, 20000))

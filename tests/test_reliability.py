@@ -433,3 +433,63 @@ def test_kept_newton_factors_reach_the_same_solution(tmp_path):
     assert runs[0].max_residual <= 1e-12 and runs[1].max_residual <= 1e-12
     with pytest.raises(ValueError, match="keep_jacobian must be"):
         solvers.build_functions(eqs, keep_jacobian="yes")
+
+
+def test_strings_reach_no_sympify_through_any_public_entry(tmp_path):
+    """Each of these ran a string as Python code (sympify inside sp.Matrix, .subs, sp.log, ...)
+    before dmech's no_strings check saw it: groups, group maps, representations, Advected,
+    compose, Rule, the RFDE helpers taking values, Translator, Blocks, a model helper."""
+    import dataclasses
+
+    from derive._rfde import method_of_steps
+    from derive.models.nonholonomic import lotka_volterra_hamiltonian
+    from derive.models.delay import negative_feedback
+
+    marker = tmp_path / "pwned"
+    C = f"__import__('pathlib').Path({str(marker)!r}).write_text('x') or 1"
+    G = derive.SO3()
+    rep = G.standard()
+    tau = derive.cayley(G)
+    w = sp.Symbol("w")
+    rot = sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]])
+    user_map = derive.group_map(derive.SO2(), rot, [w])
+    rb = derive.models.free_rigid_body()
+    step = derive.euler_poincare(rb.model, tau, "trapezoid")
+    dd = negative_feedback()
+    (a,) = dd.model.params
+    steps = method_of_steps(dd.model, dd.history, 1, params={a: 1})
+    sim = solvers.compile_rfde(dd.model)
+    M = [[C, 0, 0], [0, 1, 0], [0, 0, 1]]
+    calls = {
+        "MatrixGroup basis": lambda: derive.MatrixGroup("X", ([[C]],)),
+        "MatrixGroup fixed": lambda: derive.MatrixGroup("X", (sp.Matrix([[0, 1], [0, 0]]),), fixed=((1, 0, C),)),
+        "element": lambda: G.element([C] * 9), "vee": lambda: G.vee(M),
+        "in_algebra_residual": lambda: G.in_algebra_residual(M), "Ad": lambda: G.Ad(M),
+        "inverse": lambda: G.inverse(M), "defect": lambda: G.defect(M),
+        "rep(g)": lambda: rep(M), "act": lambda: rep.act([1, 0, 0], [C, 0, 0]),
+        "diamond": lambda: rep.diamond([C, 0, 0], [1, 0, 0]),
+        "cotangent_lift": lambda: rep.cotangent_lift(sp.eye(3), [C, 0, 0]),
+        "representation algebra=": lambda: derive.representation(G, lambda g: g, algebra=[M] * 3),
+        "representation action": lambda: derive.representation(G, lambda g: M),
+        "GroupMap()": lambda: tau([C, 0, 0]), "dtau": lambda: tau.dtau([C, 0, 0]),
+        "applied": lambda: tau.applied("tau", [C, 0, 0]), "user dtau": lambda: user_map.dtau([C]),
+        "group_map matrix": lambda: derive.group_map(derive.SO2(), [[C, 0], [0, 1]], [w]),
+        "group_map callable": lambda: derive.group_map(derive.SO2(), lambda x: [[C, 0], [0, 1]]),
+        "Advected": lambda: derive.Advected("Gamma", sp.symbols("G1:4"), rep, (0, 0, C)),
+        "compose": lambda: derive.compose(step, [C]),
+        "Rule": lambda: derive.Rule("r", 1, (C,), (1,), 2, True, ""),
+        "History.pieces": lambda: dd.history.pieces(C),
+        "method_of_steps T": lambda: method_of_steps(dd.model, dd.history, C, params={a: 1}),
+        "LinearRFDE.r": lambda: dd.model.r({a: C}),
+        "StepsSolution.numeric": lambda: steps.numeric({a: C}),
+        "breaking_points": lambda: solvers.breaking_points(dd.model, dd.history, 2.0, {a: C}),
+        "RFDESolver.mesh": lambda: sim.mesh(dd.history, 0.25, {a: C}),
+        "Translator": lambda: solvers.Translator({})([C]),
+        "Blocks": lambda: derive.Blocks((("q_next", (C,)),)),
+        "replace(eqs, invariants=)": lambda: solvers.compile(dataclasses.replace(step, invariants={"e": [C]})),
+        "lotka_volterra_hamiltonian": lambda: lotka_volterra_hamiltonian(C, C, 1, 1, 1, 1),
+    }
+    for name, call in calls.items():
+        with pytest.raises(TypeError, match="does not evaluate strings"):
+            call()
+        assert not marker.exists(), f"{name} ran the string"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sympy as sp
 
+from .._errors import no_strings
 from .._model import Model, coordinates
 from ._example import Example
 
@@ -98,6 +99,7 @@ def lc_two_loops() -> Example:
 
 def lotka_volterra_hamiltonian(x, y, a, b, c, d):
     """H(x, y) = d x - c ln x + b y - a ln y, conserved by x' = x(a - b y), y' = y(d x - c)."""
+    no_strings((x, y, a, b, c, d), "lotka_volterra_hamiltonian")   # sp.log would sympify a string
     return d * x - c * sp.log(x) + b * y - a * sp.log(y)
 
 
