@@ -18,6 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ._params import real_array
 from ._simulate import Simulator, Trajectory
 
 __all__ = ["LQRTracker", "tracking_lqr", "riccati"]
@@ -193,7 +194,7 @@ def tracking_lqr(sim: Simulator, reference, Q, R, Qf=None, params: Mapping | Non
 
 
 def _weight(M, n: int, name: str) -> np.ndarray:
-    M = np.asarray(M, dtype=float)
+    M = real_array(M, name)
     if M.shape == (n,):
         M = np.diag(M)
     if M.shape != (n, n):

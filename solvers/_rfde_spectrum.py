@@ -256,7 +256,8 @@ def _operator(model: LinearRFDE, quad: int):
         by = {str(k): v for k, v in dict(params or {}).items()}
         missing = [m for m in names if m not in by]
         unknown = [m for m in by if m not in names]
-        if missing or unknown:
+        typed = any(isinstance(v, (str, bytes, bool, np.bool_)) for v in by.values())   # "1", True: not numbers
+        if missing or unknown or typed:
             _bind(model, params)  # raises the full ModelError
         args = [float(by[m]) for m in names]
         if not np.all(np.isfinite(args)):

@@ -162,7 +162,7 @@ def voc_pointwise(model: LinearRFDE, history: History, times, h: float, params: 
     -------
     ndarray (len(times), n)
     """
-    times = np.atleast_1d(np.asarray(times, dtype=float))
+    times = np.atleast_1d(real_array(times, "times"))
     T = float(times.max())
     solver = compile_rfde(model, stages)
     hom = solver.solve(history, T, h, params, forced=False)

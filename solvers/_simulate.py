@@ -549,9 +549,7 @@ class Simulator:
         if u is None:
             raise ValueError(f"the equations have {nu} inputs {list(self.eqs.inputs.flat())}; pass u= "
                              f"with shape ({steps}, {nu}) or ({nu},) for a constant input")
-        if isinstance(u, (str, bytes)):
-            raise TypeError(f"u must be numbers, got the string {u!r}")
-        U = np.asarray(u, dtype=float)
+        U = _floats(u, "u")
         if U.shape == (nu,):
             U = np.tile(U, (steps, 1))
         elif U.ndim == 1 and nu == 1 and U.size == steps:

@@ -157,6 +157,8 @@ def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
     (dict(initial={"q": ["0", 0], "v": [0, 0]}), r"initial condition 'q' must be numbers, got strings"),
     (dict(final={"q": [1, np.pi], "v": [True, 0]}), r"final condition 'v' must be numbers, got booleans"),
     (dict(T=True), "T must be a positive final time"),
+    (dict(T="2.0"), "T must be a positive final time"),
+    (dict(bounds={sp.Symbol("u", real=True): ("-1", "1")}), r"must be a pair \(lo, hi\) of numbers"),
 ])
 def test_bad_input_gives_clear_error(cart, change, match):
     ex, eqs = cart

@@ -93,3 +93,5 @@ def test_lqr_bad_weights(setup):
         solvers.tracking_lqr(sim, sol, Q=np.ones(3), R=[1.0])
     with pytest.raises(ValueError, match="positive definite"):
         solvers.tracking_lqr(sim, sol, Q=np.ones(4), R=[0.0])
+    with pytest.raises(TypeError, match="R must be numbers, got strings"):   # "0.1" was read as 0.1
+        solvers.tracking_lqr(sim, sol, Q=np.ones(4), R=["0.1"])

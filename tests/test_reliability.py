@@ -288,6 +288,8 @@ def test_argument_edges_are_refused():
             sim.run(**(ok | kw))
     # numpy reads ["1"] as 1.0 and drops imaginary parts: both refused, in runs and batches
     compiled = solvers.compile(eqs)
+    with pytest.raises(TypeError, match="u must be numbers, got strings"):   # "0.5" was read as 0.5
+        solvers.compile(_forced_tiny(), backend="vm").run(q0=[1.0], v0=[0.0], h=0.01, steps=3, u=["0.5"])
     for kw, msg in [({"q0": ["1"]}, "got strings"), ({"q0": np.array([b"1"])}, "got strings"),
                     ({"q0": [1.0 + 2.0j]}, "complex"), ({"q0": [True]}, "got booleans"),
                     ({"q0": np.array([True])}, "got booleans")]:
@@ -493,3 +495,11 @@ def test_strings_reach_no_sympify_through_any_public_entry(tmp_path):
         with pytest.raises(TypeError, match="does not evaluate strings"):
             call()
         assert not marker.exists(), f"{name} ran the string"
+
+
+def _forced_tiny():
+    """x'' = -x + u: one input."""
+    q, v = derive.coordinates("x")
+    (u,) = derive.inputs("u")
+    return derive.euler_lagrange(derive.Model(q, v, lagrangian=v[0] ** 2 / 2 - q[0] ** 2 / 2, forces=[u], inputs=[u],
+                                              name="forced_tiny"), "midpoint")

@@ -123,6 +123,8 @@ class StepSymbols:
 def bounds_pair(key, val) -> tuple[float, float]:
     try:
         lo, hi = val
+        if any(isinstance(x, (str, bytes, bool, np.bool_)) for x in (lo, hi)):
+            raise TypeError   # "-1" or True are not numbers here (float() would read them)
         lo = -math.inf if lo is None else float(lo)
         hi = math.inf if hi is None else float(hi)
     except (TypeError, ValueError):
@@ -252,7 +254,7 @@ def check_horizon(N) -> int:
 
 
 def check_time(T) -> tuple[bool, tuple[float, float]]:
-    if isinstance(T, (bool, np.bool_)):
+    if isinstance(T, (bool, np.bool_, str, bytes)):
         raise ValueError(f"T must be a positive final time or a pair (T_min, T_max), got {T!r}")
     if not np.isscalar(T):
         T_bounds = bounds_pair("T", T)
