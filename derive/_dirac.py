@@ -554,6 +554,8 @@ def default_constraint_set(rule: Rule, chosen: str | None, default: str, what: s
     points free and the constraint force vanishes)."""
     if chosen is None:
         return "nodes" if rule.degree > 1 else default
+    if chosen not in CONSTRAINT_SETS:   # not a constraint set at all: the caller's check names the choices
+        return chosen
     if chosen == "nodes" and not all(0 < c < 1 for c in rule.nodes):
         raise ModelError(f"{what}({model.name!r})", [
             f"constraints at the quadrature nodes need nodes inside the step; rule {rule.name!r} has nodes "

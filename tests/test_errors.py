@@ -54,6 +54,11 @@ def test_nonholonomic_model_needs_lagrange_dalembert():
         derive.euler_lagrange(ex.model)
     with pytest.raises(ValueError, match="discrete_constraint must be one of"):
         derive.lagrange_dalembert(ex.model, discrete_constraint="mid")
+    # with a Galerkin rule a misspelt choice was reported as "a constraint set at the end points"
+    with pytest.raises(ValueError, match="discrete_constraint must be one of"):
+        derive.lagrange_dalembert(ex.model, "gauss2", discrete_constraint="mid")
+    with pytest.raises(ModelError, match="constraint_set must be one of"):
+        derive.lagrange_dirac(ex.model, "gauss2", constraint_set="mid")
 
 
 def test_unknown_rule():
