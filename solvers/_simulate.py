@@ -28,8 +28,7 @@ from ._driver import carry_size, driver_source, failure_reason
 from ._export import export_c, exported_functions, manifest
 from ._progress import AccuracyWarning, progress_bar, warn_once
 from ._functions import StepFunctions, build_functions
-from ._params import ParamBinder
-from ._params import real_array as _floats
+from ._params import ParamBinder, real_array as _floats   # _floats: the name _batch imports too
 from derive._errors import DmechError
 
 __all__ = ["compile", "export_c", "Simulator", "Trajectory", "SolverError", "driver_source"]
