@@ -46,8 +46,13 @@ def _vec(m: sp.Matrix) -> sp.Matrix:
 
 
 def _mat(x, what: str) -> sp.Matrix:
-    """sp.Matrix of a user's argument, strings refused first (sympify would run them as code)."""
-    return x if isinstance(x, sp.MatrixBase) else sp.Matrix(no_strings(x, what))
+    """sp.Matrix(x) of a user's argument (a new mutable matrix, as before), strings refused first:
+    sympify would run them as code."""
+    return sp.Matrix(no_strings(x, what))
+
+
+#: size k of the rotation block R of the built-in families (g = R, or [[R, p], [0, 1]])
+_ROTATION_SIZE = {"SO2": 2, "SO3": 3, "SE2": 2, "SE3": 3}
 
 
 #: name prefix of the initial-data check det R = +1 in ``DiscreteEquations.consistency``; the
@@ -241,8 +246,8 @@ class MatrixGroup:
         """Expressions that vanish on the group (orthogonality R^T R = I, upper triangle)."""
         g = _mat(g, "a group element")
         f = self.family
-        if f in ("SO2", "SO3", "SE2", "SE3"):
-            k = {"SO2": 2, "SO3": 3, "SE2": 2, "SE3": 3}[f]
+        if f in _ROTATION_SIZE:
+            k = _ROTATION_SIZE[f]
             R = g[:k, :k]
             D = R.T * R - sp.eye(k)
             return sp.Matrix([D[i, j] for i in range(k) for j in range(i, k)])
@@ -258,12 +263,11 @@ class MatrixGroup:
         orthogonality rows): a check of the initial data only."""
         g = _mat(g, "a group element")
         f = self.family
-        if f in ("SO2", "SO3", "SE2", "SE3"):
-            k = {"SO2": 2, "SO3": 3, "SE2": 2, "SE3": 3}[f]
+        if f in _ROTATION_SIZE:
+            k = _ROTATION_SIZE[f]
             return sp.Matrix([g[:k, :k].det() - 1])
         if f == "product":
             parts = [G.orientation_defect(b) for G, b in zip(self.factors, self.blocks(g))]
-            parts = [m for m in parts if m.rows]
             return sp.Matrix.vstack(*parts) if parts else sp.zeros(0, 1)
         return sp.zeros(0, 1)
 
@@ -493,14 +497,14 @@ def representation(group: MatrixGroup, action: Callable[[sp.Matrix], sp.Matrix],
     what = f"representation {name!r} of {group.name}"
     problems = []
     e = group.identity
-    rho_e = _mat(action(e), "rho(g) returned by the action")
+    rho = "rho(g) returned by the action"
+    rho_e = _mat(action(e), rho)
     if rho_e.rows != rho_e.cols:
         raise ModelError(what, [f"rho(g) must be square, got shape {rho_e.shape}"])
     dim = rho_e.rows
     if sp.simplify(rho_e - sp.eye(dim)) != sp.zeros(dim, dim):
         problems.append(f"rho(e) = {rho_e.tolist()} is not the identity")
     t = sp.Symbol("t_rep")
-    rho = "rho(g) returned by the action"
     derived = [_mat(action(e + t * E), rho).diff(t).subs(t, 0).applyfunc(sp.simplify) for E in group.basis]
     if algebra is not None:
         algebra = [_mat(A, "representation(algebra=)") for A in algebra]
