@@ -9,7 +9,6 @@ per entry would copy the graph n times). Every node is translated once (memo on 
 """
 from __future__ import annotations
 
-import sys
 from collections import defaultdict
 from typing import Iterable, Mapping
 
@@ -68,12 +67,7 @@ class Translator:
         """Translate a sequence of scalar expressions into an SX column vector."""
         exprs = [sp.sympify(e) for e in no_strings(list(exprs), "an expression to compile")]   # no code
         self._scan(exprs)
-        old = sys.getrecursionlimit()
-        sys.setrecursionlimit(max(old, 20000))
-        try:
-            out = [self._t(e) for e in exprs]
-        finally:
-            sys.setrecursionlimit(old)
+        out = [self._t(e) for e in exprs]
         return ca.vertcat(*out) if out else ca.SX(0, 1)
 
     # -- internals -----------------------------------------------------------------------------
@@ -101,13 +95,33 @@ class Translator:
         return self.env[s]
 
     def _t(self, e: sp.Basic) -> ca.SX:
-        if e in self.memo:
-            return self.memo[e]
-        r = self._translate(e)
-        self.memo[e] = r
-        return r
+        """The SX of ``e``, memoised. The translators are generators that yield the
+        sub-expressions they need; this loop feeds them from an explicit stack, so an expression
+        of any depth translates without Python recursion (and without raising the process-wide
+        recursion limit)."""
+        memo = self.memo
+        if e in memo:
+            return memo[e]
+        stack = [(e, self._translate(e))]
+        value = None
+        while stack:
+            node, gen = stack[-1]
+            try:
+                need = gen.send(value)
+            except StopIteration as done:
+                memo[node] = value = done.value
+                stack.pop()
+                continue
+            if need in memo:
+                value = memo[need]
+            else:
+                stack.append((need, self._translate(need)))
+                value = None
+        return memo[e]
 
-    def _translate(self, e: sp.Basic) -> ca.SX:
+    def _translate(self, e: sp.Basic):
+        """A generator: yields each sub-expression it needs, receives its SX (see :meth:`_t`),
+        returns the SX of ``e``."""
         if isinstance(e, sp.Symbol):
             return self._symbol(e)
         if e.is_Number or isinstance(e, sp.NumberSymbol):
@@ -115,15 +129,15 @@ class Translator:
                 raise TranslationError(f"non-real constant {e} cannot be compiled")
             return ca.SX(float(e))
         if isinstance(e, sp.Add):
-            return self._add(e)
+            return (yield from self._add(e))
         if isinstance(e, sp.Mul):
-            acc = self._t(e.args[0])
+            acc = (yield e.args[0])
             for a in e.args[1:]:
-                acc = acc * self._t(a)
+                acc = acc * (yield a)
             return acc
         if isinstance(e, sp.Pow):
             b, x = e.args
-            tb = self._t(b)
+            tb = (yield b)
             if x == sp.S.Half:
                 return ca.sqrt(tb)
             if x == -sp.S.Half:
@@ -135,33 +149,33 @@ class Translator:
                 if k == 2:
                     return tb * tb
                 return ca.constpow(tb, k)
-            return tb ** self._t(x)
+            return tb ** (yield x)
         if e.func in _UNARY:
-            return _UNARY[e.func](self._t(e.args[0]))
+            return _UNARY[e.func]((yield e.args[0]))
         if isinstance(e, sp.atan2):
-            return ca.atan2(self._t(e.args[0]), self._t(e.args[1]))
+            return ca.atan2((yield e.args[0]), (yield e.args[1]))
         if isinstance(e, (sp.Min, sp.Max)):
             op = ca.fmin if isinstance(e, sp.Min) else ca.fmax
-            acc = self._t(e.args[0])
+            acc = (yield e.args[0])
             for a in e.args[1:]:
-                acc = op(acc, self._t(a))
+                acc = op(acc, (yield a))
             return acc
         if isinstance(e, sp.Piecewise):
             acc = None
             for expr, cond in reversed(e.args):
-                val = self._t(expr)
-                acc = val if (cond == sp.true or acc is None) else ca.if_else(self._t(cond), val, acc)
+                val = (yield expr)
+                acc = val if (cond == sp.true or acc is None) else ca.if_else((yield cond), val, acc)
             return acc
         if isinstance(e, sp.core.relational.Relational):
-            a, b = self._t(e.lhs), self._t(e.rhs)
+            a, b = (yield e.lhs), (yield e.rhs)
             ops = {sp.StrictLessThan: a < b, sp.LessThan: a <= b, sp.StrictGreaterThan: a > b,
                    sp.GreaterThan: a >= b}
             if type(e) in ops:
                 return ops[type(e)]
         if isinstance(e, sp.Derivative):
-            return self._derivative(e)
+            return (yield from self._derivative(e))
         if isinstance(e, sp.core.function.AppliedUndef) and e.func.__name__ in self.functions:
-            return self._call(e)
+            return (yield from self._call(e))
         raise TranslationError(
             f"cannot compile {type(e).__name__} in {e}; supported: arithmetic, powers, elementary "
             "functions, atan2, Min/Max, Piecewise, first Derivative, named functions")
@@ -169,7 +183,7 @@ class Translator:
     #: How many earlier sums :meth:`_add` searches for one contained in the current one.
     _ADD_CANDIDATES = 256
 
-    def _add(self, e: sp.Add) -> ca.SX:
+    def _add(self, e: sp.Add):
         """A sum, built on the largest sum of a subset of its terms translated before.
 
         sympy flattens nested sums, so the partial sums of a chain, S_i = S_(i-1) + t_i, arrive
@@ -186,12 +200,12 @@ class Translator:
                     if len(key) == len(terms) - 1:
                         break
         if best is None:
-            acc = self._t(e.args[0])
+            acc = (yield e.args[0])
             rest = e.args[1:]
         else:
             acc, rest = best[1], [a for a in e.args if a not in best[0]]
         for a in rest:
-            acc = acc + self._t(a)
+            acc = acc + (yield a)
         if len(terms) >= 2:
             self._sums.append((frozenset(terms), acc))
         return acc
@@ -209,18 +223,13 @@ class Translator:
                 sums.append(x)
             if isinstance(x, (sp.Add, sp.Mul, sp.Pow, sp.Function)):
                 stack.extend(x.args)
-        old = sys.getrecursionlimit()
-        sys.setrecursionlimit(max(old, 20000))
-        try:
-            for x in sorted(sums, key=lambda a: len(a.args)):
-                self._t(x)
-        finally:
-            sys.setrecursionlimit(old)
+        for x in sorted(sums, key=lambda a: len(a.args)):
+            self._t(x)
 
-    def _derivative(self, e: sp.Derivative) -> ca.SX:
+    def _derivative(self, e: sp.Derivative):
         f = e.args[0]
         vars_ = self._deriv_vars[f]
-        fx = self._t(f)
+        fx = (yield f)
         xs = ca.vertcat(*[self._symbol(v) for v in vars_])
         grad = ca.jacobian(fx, xs)
         for i, v in enumerate(vars_):
@@ -242,7 +251,7 @@ class Translator:
     def signature_symbols(self, sig: tuple) -> ca.SX:
         return ca.vertcat(*[self._symbol(a) for a in sig])
 
-    def _call(self, e) -> ca.SX:
+    def _call(self, e):
         key = (e.func.__name__, e.args)
         if key in self._calls:
             return self._calls[key]
@@ -251,7 +260,10 @@ class Translator:
         if self.calls_as_symbols:  # the call's values stay symbols; the caller evaluates them
             site = (sig, e.args)
             if site not in self.call_sites:
-                args = ca.vertcat(*[self._t(a) for a in e.args])
+                args = []
+                for a in e.args:
+                    args.append((yield a))
+                args = ca.vertcat(*args)
                 w = ca.SX.sym(f"w{len(self.call_sites)}", len(names))
                 self.call_sites[site] = (sig, args, w)
             w = self.call_sites[site][2]
@@ -261,7 +273,10 @@ class Translator:
         if sig not in self._signature_sx:
             self._signature_sx[sig] = self._signature(sig)
         old = ca.vertcat(*[self._symbol(a) for a in sig])
-        new = ca.vertcat(*[self._t(a) for a in e.args])
+        new = []
+        for a in e.args:
+            new.append((yield a))
+        new = ca.vertcat(*new)
         out = ca.substitute(self._signature_sx[sig], old, new)
         for i, n in enumerate(names):
             self._calls[(n, e.args)] = out[i]

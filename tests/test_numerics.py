@@ -157,6 +157,30 @@ def test_translated_partial_sums_are_shared():
     assert ops[20] <= 2 * ops[10]        # (term by term: 721 vs 244)
 
 
+def test_deep_expression_translates_without_touching_the_recursion_limit(monkeypatch):
+    """An expression nested far deeper than Python's recursion limit (a 5000-fold composition)
+    translates, and the translator no longer raises ``sys.setrecursionlimit`` for the duration (a
+    process-wide setting another thread could see, or restore under it)."""
+    import math
+    import sys
+
+    import casadi as ca
+    from solvers._translate import Translator
+
+    x = sp.Symbol("x")
+    e, want, x0 = x, 0.3, 0.3
+    for i in range(5000):    # unevaluated (sympy's own evaluation recurses), hashed level by level
+        e = sp.Add(sp.sin(e, evaluate=False), sp.Rational(1, 2), evaluate=False) if i % 2 else \
+            sp.cos(e, evaluate=False)
+        hash(e)
+        want = math.sin(want) + 0.5 if i % 2 else math.cos(want)
+    calls = []
+    monkeypatch.setattr(sys, "setrecursionlimit", lambda n: calls.append(n))
+    X = ca.SX.sym("x")
+    out = Translator({x: X})([e])
+    assert calls == []
+    assert abs(float(ca.Function("f", [X], [out])(x0)) - want) <= 1e-14
+
 def test_gauss_legendre_constants_are_the_derived_ones():
     """The tabulated Gauss nodes and weights are the roots of the shifted Legendre polynomials
     and the integrals of their Lagrange basis, as sympy derives them."""
