@@ -15,7 +15,8 @@ g = 9.81, T = 2 s, d = 1 m, |u| <= 20 N, |x| <= 2 m, minimise the integral of u^
 both Opti problems expanded to SX (``expand=True``), all with the same Ipopt options, interleaved
 level by level in one process. Timed for every method alike: the Ipopt call, by CasADi's own
 ``record_time`` timers (CPU ``t_proc_total`` and wall ``t_wall_total``); NLP construction is
-printed separately. The cost error is against ``solvers.ocp.collocation_reference`` (degree 6).
+printed separately, and ``first``: the wall time from nothing to the first solution (build and
+first calls, Python included: what a one-off solve costs a user). The cost error is against ``solvers.ocp.collocation_reference`` (degree 6).
 
 The functions here are also the independent reference the tests use: the continuous
 cart-pole dynamics are Kelly's closed form (his eq. E.1-E.2), written by hand, not derived by dmech.
@@ -238,6 +239,7 @@ class _Dmech:
         best = min(sols, key=lambda s: s.stats["t_proc_total"])
         return {"cost": sols[0].cost, "iterations": sols[0].iterations, "status": sols[0].status,
                 "solve_time": float(np.min([s.solve_time for s in sols])), "build": build, "call": min(calls),
+                "first": build + calls[0],
                 "ipopt_cpu": float(best.stats["t_proc_total"]), "ipopt_wall": float(best.stats["t_wall_total"]),
                 "variables": ocp.n_variables}
 
@@ -261,6 +263,7 @@ class _Dmech:
         sc, sf = min(pairs, key=lambda ab: ab[0].stats["t_proc_total"] + ab[1].stats["t_proc_total"])
         return {"cost": sf.cost, "iterations": f"{sc.iterations}+{sf.iterations}", "status": sf.status,
                 "solve_time": sc.solve_time + sf.solve_time, "build": build, "call": min(calls),
+                "first": build + calls[0],
                 "ipopt_cpu": float(sc.stats["t_proc_total"] + sf.stats["t_proc_total"]),
                 "ipopt_wall": float(sc.stats["t_wall_total"] + sf.stats["t_wall_total"]),
                 "variables": fine.n_variables}
@@ -270,6 +273,7 @@ def _opti(fn, N, repeats=3, **kw) -> dict:
     r = fn(N, repeats=repeats, **kw)
     r["build"] = r["first_solution"] - r["solve_time"]
     r["call"] = r["solve_time"]     # opti.solve(), the whole call
+    r["first"] = r["first_solution"]
     return r
 
 
@@ -316,7 +320,7 @@ def equal_accuracy(repeats: int = 3, quick: bool = False) -> dict:
     }
     rows = {name: [] for name in sweeps}
     print(f"{'method':<32} {'N':>5} {'vars':>6} {'iter':>6} {'cost':>16} {'|J-J*|':>9} {'cpu [s]':>9} "
-          f"{'wall [s]':>9} {'call [s]':>9} {'build [s]':>10}")
+          f"{'wall [s]':>9} {'call [s]':>9} {'build [s]':>10} {'first [s]':>10}")
     for i in range(max(len(v) for v in sweeps.values())):      # interleaved: level i of every method
         for name, Ns in sweeps.items():
             if i < len(Ns):
@@ -324,7 +328,7 @@ def equal_accuracy(repeats: int = 3, quick: bool = False) -> dict:
                 r["N"], r["error"] = Ns[i], abs(r["cost"] - J_star)
                 rows[name].append(r)
                 print(f"{name:<32} {Ns[i]:>5} {r['variables']:>6} {r['iterations']:>6} {r['cost']:>16.10f} "
-                      f"{r['error']:>9.2e} {r['ipopt_cpu']:>9.4f} {r['ipopt_wall']:>9.4f} {r['call']:>9.4f} {r['build']:>10.3f}",
+                      f"{r['error']:>9.2e} {r['ipopt_cpu']:>9.4f} {r['ipopt_wall']:>9.4f} {r['call']:>9.4f} {r['build']:>10.3f} {r['first']:>10.3f}",
                       flush=True)
     print("\ntime to reach a cost error: Ipopt CPU time at the smallest N of the sweep from which on every "
           "level stays below it ('-' if none):")

@@ -190,8 +190,7 @@ class NLP:
         if codegen:
             base = self._solver({})
             fs = [ca.Function("nlp", [w, p], [f, g_scaled], ["x", "p"], ["f", "g"])]
-            fs += [base.get_function(n) for n in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g",
-                                                  "nlp_hess_l", "nlp_grad")]
+            fs += [base.get_function(n) for n in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")]
             # one unit per function, compiled in parallel at -O1 -fira-region=one: the NLP's functions
             # are long straight-line code, for which -O2 takes minutes (see NLP_UNIT_FLAGS)
             self.library = build_library(fs, name, unit_flags={f.name(): NLP_UNIT_FLAGS for f in fs},
@@ -206,8 +205,19 @@ class NLP:
             # record_time: CasADi's own wall and CPU timers of the call (stats t_wall_total,
             # t_proc_total), the measure the benchmarks compare with other nlpsol users
             opts = {"ipopt." + k: v for k, v in (self.ipopt_options | dict(extra)).items()} | {
-                "print_time": False, "record_time": True}
-            source = str(self.library.path) if self.library is not None else self._nlp
+                "print_time": False, "record_time": True,
+                # no multipliers of the parameters: their function (reverse AD of the whole
+                # Lagrangian) was a fifth of a solver's build and is never used
+                "calc_lam_p": False, "no_nlp_grad": True}
+            if self.library is not None:
+                source = str(self.library.path)
+            else:
+                source = self._nlp
+                if self._solvers:   # a solver exists: its derivatives serve this one (AD is most of a build)
+                    first = next(iter(self._solvers.values()))
+                    for option, fn in (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l")):
+                        if first.has_function(fn):
+                            opts[option] = first.get_function(fn)
             self._solvers[key] = ca.nlpsol(f"{self.name}_solver", "ipopt", source, opts)
         return self._solvers[key]
 

@@ -9,6 +9,7 @@ on Lie groups), solved by Ipopt through CasADi. What is asked is checked in
 """
 from __future__ import annotations
 
+import functools
 import time
 from typing import Mapping, Sequence
 
@@ -18,7 +19,7 @@ import numpy as np
 from derive import DiscreteEquations, Model
 
 from .._functions import StepFunctions, build_functions
-from .._params import bind_params, real_array
+from .._params import ParamBinder, real_array
 from .._simulate import Simulator, SolverError, Trajectory
 from ._galerkin import GalerkinDMOC
 from ._nlp import NLP, NLPBuilder
@@ -156,7 +157,7 @@ class TrajectoryProblem:
             self.ipopt_options["print_level"] = 5
         self.codegen = bool(codegen)
         self.backend = "c" if self.codegen else "vm"
-        self._param_names = tuple(str(s) for s in eqs.params)
+        self._params = ParamBinder(eqs.params, repr(eqs.name))
         self.f: StepFunctions = build_functions(eqs)
         self.nlp: NLP = self._build()
         self.library = self.nlp.library
@@ -227,8 +228,7 @@ class TrajectoryProblem:
 
     # -- guesses ----------------------------------------------------------------------------
     def _param_vector(self, params) -> np.ndarray:
-        # names, not symbols: binding values does no sympy work on a re-solve
-        return bind_params(self._param_names, params, repr(self.eqs.name))[1]
+        return self._params.vector(params)     # the model's own Symbols are found by identity
 
     def initial_guess(self, params, guess="interpolate", u=None) -> dict[str, np.ndarray]:
         """The guess as arrays: ``X`` (nx, N+1), ``Z`` (nz, N), ``U`` (nu, N), ``D0``, ``DN``, ``h``.
@@ -455,18 +455,23 @@ class TrajectoryProblem:
             args["name"] = f"{args['name']}_N{N}"
         return type(self)(self._system, **args)
 
+    @functools.cached_property
+    def _replay(self) -> ca.Function:
+        """(Z, X_0..N-1, U, p, h) -> (residual, update, invariants) at every step: the solution's
+        step residuals and invariants, one call (built on the first solve, reused by every other)."""
+        f, N = self.f, self.N
+        args = [ca.SX.sym(f.residual.name_in(i), f.residual.sparsity_in(i)) for i in range(5)]
+        step = ca.Function("replay_step", args, [f.residual(*args), f.update(*args), f.invariants(*args)])
+        return step.map(N, [False, False, False, True, True], [False, False, False])
+
     def _solution(self, res, nlp_p, p) -> OptimalControlSolution:
         e, N = self.eqs, self.N
         out = self.nlp.outputs(res.w, nlp_p)
         X, Z, U = out["X"], out["Z"], out["U"]
         h = float(out["H"].item())
-        Pm = np.tile(p[:, None], (1, N))
-        Hm = np.full((1, N), h)
-        R = np.asarray(self.f.residual.map(N)(Z, X[:, :N], U, Pm, Hm)).reshape(-1, N)
+        R, upd, INV = (np.asarray(a).reshape(-1, N) for a in self._replay(Z, X[:, :N], U, p, h))
         rnorm = np.abs(R).max(axis=0) if R.size else np.zeros(N)
-        upd = np.asarray(self.f.update.map(N)(Z, X[:, :N], U, Pm, Hm)).reshape(-1, N)
         rnorm = np.maximum(rnorm, np.abs(upd - X[:, 1:]).max(axis=0) if upd.size else 0.0)
-        INV = np.asarray(self.f.invariants.map(N)(Z, X[:, :N], U, Pm, Hm)).reshape(-1, N)
 
         def split(arr, blocks):
             out, i = {}, 0
@@ -488,7 +493,7 @@ class TrajectoryProblem:
         traj = Trajectory(
             t=t, h=h, states=split(X, e.state), unknowns=split(Z, e.unknowns),
             inputs=split(U, e.inputs), residual=rnorm, invariants=inv,
-            params=dict(zip(map(str, e.params), p)), tol=float(self.ipopt_options["constr_viol_tol"]),
+            params=dict(zip(self._params.names, p)), tol=float(self.ipopt_options["constr_viol_tol"]),
             backend="ipopt+c" if self.library else "ipopt", wall_time=res.solve_time,
             extra={"cost": res.cost, "status": res.status})
         nodes = {}
