@@ -61,6 +61,12 @@ def test_free_final_time_warm_start_from_a_finer_solution_of_itself(cart):
     again = coarse.solve(ex.params, guess=warm)
     assert again.stats["attempts"][0][0].startswith("warm start with the guess's multipliers")
     assert again.iterations <= 3 and again.cost == pytest.approx(warm.cost, rel=1e-12)
+    # the warm-start solvers (other Ipopt options) share the cold one's derivative functions:
+    # building them again was most of the first warm solve's time
+    cold_solver, *warm_solvers = coarse.nlp._solvers.values()
+    assert len(warm_solvers) == 2      # warm start; warm start with the guess's multipliers
+    for fn in ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l"):
+        assert all(hash(s.get_function(fn)) == hash(cold_solver.get_function(fn)) for s in warm_solvers), fn
 
 
 def test_failure_message_says_what_was_tried(cart):
