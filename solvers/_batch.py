@@ -54,8 +54,10 @@ def default_threads() -> int:
 class BatchTrajectory(Trajectory):
     """Trajectories of a batch, stacked: every array has a leading member axis.
 
-    ``t`` (N+1,) is shared; ``traj["q"]`` is (B, N+1, n), ``residual`` (B, N), ``params`` maps
-    each name to a (B,) array. A member that failed at step k has finite rows up to its failed
+    ``t`` (N+1,) is shared, or (B, N+1) when the members of a non-autonomous system start at
+    different times (``run_batch(t0=...)`` with one start per member): each row is that member's
+    own times. ``traj["q"]`` is (B, N+1, n), ``residual`` (B, N), ``params`` maps each name to a
+    (B,) array. A member that failed at step k has finite rows up to its failed
     step (inclusive, as in ``SolverError.trajectory``) and NaN after.
 
     Attributes
@@ -109,7 +111,7 @@ class BatchTrajectory(Trajectory):
         def cut(d, rows):
             return {name: a[b, :rows] for name, a in d.items()}
 
-        t = self.t[:n + 1]
+        t = (self.t[b] if np.ndim(self.t) == 2 else self.t)[:n + 1]
         if "clock" in self.states:   # non-autonomous: this member's own times t_0 + k h
             clock = self.states["clock"][b, :n + 1]
             t = clock[:, 0] + clock[:, 1] * self.h
@@ -274,7 +276,7 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
     h, steps = _step_and_count(h, steps)
     if sim.eqs.time is not None and state0 is None and np.ndim(t0) > 0 and not isinstance(t0, (str, bytes)):
         initial = {"t0": t0} | initial  # one start time per member: initial data of the clock
-        t0 = 0.0                        # traj.t counts from each start; member(b).t is its own time
+        t0 = 0.0                        # (traj.t is then read off the members' clocks)
     t0 = _check_t0(t0)
     if sim.eqs.time is not None:  # non-autonomous: the clock starts at t0 (as in Simulator.run)
         if state0 is None:
@@ -461,6 +463,15 @@ def _first_nonfinite(X, Z, R) -> np.ndarray:
 
 def _assemble(sim, X, Z, R, INV, U, P, B, h, wall, fail, extra, t0=0.0) -> BatchTrajectory:
     e = sim.eqs
+    elapsed = h * np.arange(R.shape[1] + 1)
+    t = t0 + elapsed
+    if sim._clock is not None and B:   # non-autonomous: read the start times off the members' clocks
+        starts = X[:, 0, sim._clock] + X[:, 0, sim._clock + 1] * h
+        known = starts[np.isfinite(starts)]        # (a member refused at its start has NaN)
+        if known.size and np.any(known != known[0]):
+            t = starts[:, None] + elapsed           # one row of times per member
+        elif known.size:
+            t = known[0] + elapsed
     start_errors = extra.pop("_start", {})
     tol_applied = extra.get("tolerance")
     errors = np.full(B, "", dtype=object)
@@ -479,7 +490,7 @@ def _assemble(sim, X, Z, R, INV, U, P, B, h, wall, fail, extra, t0=0.0) -> Batch
         else:
             limit = sim.tol if tol_applied is None else tol_applied[b, k]
             what = f"{r:.3e} is above tol = {limit:.1e} after {sim.functions.max_iter} iterations"
-        errors[b] = f"Newton failed at step {k} (t = {t0 + k * h:.6g}): " + (what if code > 1 and _failure_reason
+        errors[b] = f"Newton failed at step {k} (t = {(t[b] if t.ndim == 2 else t)[k]:.6g}): " + (what if code > 1 and _failure_reason
                                                                        else f"the residual {what}")
         # rows after the failure were not computed: NaN, not leftovers
         X[b, k + 2:] = np.nan
@@ -513,7 +524,7 @@ def _assemble(sim, X, Z, R, INV, U, P, B, h, wall, fail, extra, t0=0.0) -> Batch
         i += size
     labels = {name: list(syms) for name, syms in sim._labels.items()}
     return BatchTrajectory(
-        t=t0 + h * np.arange(R.shape[1] + 1), h=h, states=split(X, e.state.sizes), unknowns=split(Z, e.unknowns.sizes),
+        t=t, h=h, states=split(X, e.state.sizes), unknowns=split(Z, e.unknowns.sizes),
         inputs=split(np.ascontiguousarray(U), e.inputs.sizes), residual=R, invariants=inv,
         params={s: np.broadcast_to(P[:, j], (B,)).copy() for j, s in enumerate(sim._binder.names)},
         tol=sim.tol, backend=sim.backend, wall_time=wall, extra=extra,

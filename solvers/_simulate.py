@@ -777,7 +777,8 @@ class Simulator:
         ``failed_step`` and ``error`` of the returned :class:`~solvers.BatchTrajectory`, whose arrays
         have a leading member axis; ``t = t0 + h * arange(steps + 1)`` (non-autonomous equations
         start every member's clock at ``t0``, or at one ``t0`` per member, shape (B,) or (B, 1):
-        ``traj.t`` then counts from each start and ``traj[b].t`` is member b's time).
+        ``traj.t`` is then (B, steps + 1), each member's own times; its dataset (``to_xarray``,
+        ``to_npz``) has the time since the start as ``time`` and the starts as ``start_time``).
         ``verbose=True`` shows a progress bar over the members (tqdm, if installed).
         Implemented in ``solvers/_batch.py``.
         """

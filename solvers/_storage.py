@@ -49,7 +49,12 @@ def trajectory_table(traj) -> _Table:
                         "tol": float(traj.tol), "backend": str(traj.backend), "wall_time": float(traj.wall_time)})
     if getattr(traj, "store_every", 1) != 1:  # thinned runs (Simulator.run(store_every=k))
         tab.attrs["store_every"] = int(traj.store_every)
-    tab.coords["time"] = np.asarray(traj.t)
+    t = np.asarray(traj.t)
+    if t.ndim == 2:   # members starting at different times: the time since each start, and the starts
+        tab.coords["time"] = traj.h * np.arange(t.shape[1])
+        tab.add("start_time", ("member",), t[:, 0], "start", "start_time")
+    else:
+        tab.coords["time"] = t
     tab.coords["step"] = np.arange(np.shape(traj.residual)[-1])
     if batch:
         tab.coords["member"] = np.arange(len(traj))
@@ -90,15 +95,18 @@ def trajectory_from_table(tab: _Table):
         raise ValueError(f"not a dmech trajectory (dmech_format = {tab.attrs.get('dmech_format')!r}, "
                          f"expected {FORMAT!r}); sweep results are plain Datasets: open them with xarray")
     parts: dict[str, dict] = {g: {} for g in ("state", "unknown", "input", "invariant", "extra", "residual",
-                                              "params", "status")}
+                                              "params", "status", "start")}
     for dims, data, attrs in tab.variables.values():
         parts[attrs["dmech_group"]][attrs["dmech_name"]] = data.item() if data.ndim == 0 else data
     batch = tab.attrs["kind"] == "batch"
     pnames = [str(n) for n in tab.coords["param"]]
     P = parts["params"]["params"]
     params = {n: (P[:, j].copy() if batch else float(P[j])) for j, n in enumerate(pnames)}
+    t = np.asarray(tab.coords["time"], dtype=float)
+    if "start_time" in parts["start"]:
+        t = np.asarray(parts["start"]["start_time"], dtype=float)[:, None] + t[None, :]
     common = dict(
-        t=np.asarray(tab.coords["time"], dtype=float), h=float(tab.attrs["h"]), states=parts["state"],
+        t=t, h=float(tab.attrs["h"]), states=parts["state"],
         unknowns=parts["unknown"], inputs=parts["input"], residual=parts["residual"]["residual"],
         invariants=parts["invariant"], params=params, tol=float(tab.attrs["tol"]), backend=str(tab.attrs["backend"]),
         wall_time=float(tab.attrs["wall_time"]), extra=parts["extra"])

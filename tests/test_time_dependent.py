@@ -128,8 +128,25 @@ def test_run_batch_start_times():
         one = sim.run(q0=[0.1 * (b + 1)], v0=[0.0], t0=t0, h=0.1, steps=5, params=ex.params)
         np.testing.assert_allclose(batch[b]["q"], one["q"], atol=1e-13)
         np.testing.assert_allclose(batch[b].t, one.t, atol=1e-15)
+        # the batch's own time axis is each member's too (it was the shared 0 ... 0.5 of t0 = 0)
+        np.testing.assert_allclose(batch.t[b], one.t, atol=1e-15)
+    assert batch.t.shape == (2, 6)
+    for path in ("npz", "xarray"):   # the dataset keeps the time since the start and the starts
+        if path == "xarray":
+            pytest.importorskip("xarray")
+            ds = batch.to_xarray()
+            np.testing.assert_allclose(ds["start_time"].values, [0.0, 1.0])
+            np.testing.assert_allclose(ds["time"].values, 0.1 * np.arange(6))
+        else:
+            import tempfile
+            with tempfile.TemporaryDirectory() as d:
+                back = type(batch).from_npz(batch.to_npz(f"{d}/b.npz"))
+            np.testing.assert_array_equal(back.t, batch.t)
     default = sim.run_batch(q0=[[0.1], [0.2]], v0=[0.0], h=0.1, steps=5, params=ex.params)
     np.testing.assert_allclose(default["q"][0], batch["q"][0], atol=1e-13)
+    assert default.t.shape == (6,) and default.t[0] == 0.0
+    later = sim.run_batch(q0=[[0.1], [0.2]], v0=[0.0], h=0.1, steps=5, params=ex.params, t0=2.0)
+    np.testing.assert_allclose(later.t, 2.0 + 0.1 * np.arange(6), atol=1e-15)
 
 
 def test_autonomous_run_t0_shifts_the_time_axis_only():
