@@ -188,6 +188,7 @@ def _param_matrix(sim: "Simulator", params: Mapping | None) -> tuple[np.ndarray,
     if bad.any():
         names = sorted({names[j] for j in np.nonzero(bad)[1]})
         raise ValueError(f"run_batch: non-finite values for parameters {names}")
+    sim._binder.check_columns(P)     # every member's values against the symbols' assumptions
     return P, n
 
 

@@ -40,6 +40,10 @@ class ParamBinder:
             self._index[s] = i
             self._index.setdefault(n, i)
         self._by_name = {n: i for i, n in reversed(list(enumerate(self.names)))}
+        #: (position, what the symbol is declared to be, test) for parameters with sign or integer
+        #: assumptions: sympy may have simplified with them (sqrt(m**2) -> m), so the equations do
+        #: not hold for values outside them. Usually empty: nothing to do per call.
+        self._assumed = [(i, what, test) for i, s in enumerate(self.symbols) for what, test in _declared(s)]
 
     def __reduce__(self):
         return (ParamBinder, (self.symbols, self.what))
@@ -72,9 +76,24 @@ class ParamBinder:
                     break
                 values[i] = val
             else:
-                if all(map(math.isfinite, values)):
+                if all(map(math.isfinite, values)) and not self._violations(values):
                     return values
         return self.bind(params)[1].tolist()
+
+    def _violations(self, values) -> list[str]:
+        """Values that contradict their symbol's declared assumptions (see ``_assumed``)."""
+        return [f"{self.names[i]} = {values[i]!r} (declared {what})" for i, what, test in self._assumed
+                if values[i] is not None and not test(values[i])]
+
+    def check_columns(self, P: np.ndarray) -> None:
+        """Raise if a row of the (members, n_p) value matrix ``P`` contradicts an assumption."""
+        problems = []
+        for i, what, test in self._assumed:
+            bad = np.flatnonzero([not test(x) for x in P[:, i]])
+            if bad.size:
+                problems.append(f"{self.names[i]} = {float(P[bad[0], i])!r} in members {bad[:10].tolist()} (declared {what})")
+        if problems:
+            raise ModelError(f"params for {self.what}", [_ASSUMPTION_HELP.format("; ".join(problems))])
 
     def bind(self, params: Mapping | None) -> tuple[list, np.ndarray]:
         """The values as given (in order) and as a float vector; see :meth:`vector`."""
@@ -102,11 +121,16 @@ class ParamBinder:
                 x = float(val)
             elif isinstance(val, (Real, np.floating, np.integer, sp.Number)) and not isinstance(val, (bool, np.bool_)):
                 x = float(val)
+            elif isinstance(val, np.ndarray) and val.ndim == 0 and val.dtype.kind in "iuf":
+                x = float(val)     # a 0-d array is a number
+            elif isinstance(val, sp.Expr) and val.is_number and val.is_extended_real:
+                x = float(val)     # a sympy constant: pi, sqrt(2), E/2
             else:
                 bad.append(f"{self.names[i]} = {val!r}")
                 x = 0.0
             values[i], given[i] = x, val
-        if not (unknown or repeated or bad) and None not in values and all(map(math.isfinite, values)):
+        if not (unknown or repeated or bad) and None not in values and all(map(math.isfinite, values)) \
+                and not self._violations(values):
             return given, np.array(values, dtype=float)
         problems = []
         missing = [nm for nm, x in zip(self.names, values) if x is None]
@@ -122,9 +146,42 @@ class ParamBinder:
             nonfinite = [nm for nm, x in zip(self.names, values) if not math.isfinite(x)]
             if nonfinite:
                 problems.append(f"non-finite values for {nonfinite}")
+        if not problems:
+            violated = self._violations(values)
+            if violated:
+                problems.append(_ASSUMPTION_HELP.format("; ".join(violated)))
         if problems:
             raise ModelError(f"params for {self.what}", problems)
         return given, (np.array(values, dtype=float) if n else np.zeros(0))
+
+
+_ASSUMPTION_HELP = ("values outside what their symbols are declared to be: {} — sympy may have simplified the "
+                    "equations with the assumption (e.g. sqrt(m**2) -> m), so they do not hold there; give values "
+                    "that satisfy the assumption, or declare the symbol without it (e.g. real=True)")
+
+#: sympy assumption -> its test on a float; the strongest declared ones are checked
+_TESTS = (("positive", lambda x: x > 0), ("negative", lambda x: x < 0),
+          ("nonnegative", lambda x: x >= 0), ("nonpositive", lambda x: x <= 0),
+          ("even", lambda x: x % 2 == 0), ("odd", lambda x: x % 2 == 1),
+          ("integer", lambda x: float(x).is_integer()), ("nonzero", lambda x: x != 0))
+
+
+def _declared(symbol) -> list[tuple[str, object]]:
+    """The sign and integer assumptions of ``symbol`` worth testing a value against (positive
+    implies nonnegative and nonzero: only the strongest of each kind is listed)."""
+    a = getattr(symbol, "assumptions0", {}) or {}
+    out = []
+    for name, test in _TESTS:
+        if not a.get(name):
+            continue
+        if name in ("nonnegative", "nonzero") and (a.get("positive") or a.get("negative")):
+            continue
+        if name == "nonpositive" and a.get("negative"):
+            continue
+        if name == "integer" and (a.get("even") or a.get("odd")):
+            continue
+        out.append((name, test))
+    return out
 
 
 def bind_params(symbols: Sequence[sp.Symbol], params: Mapping | None, what: str) -> tuple[dict, np.ndarray]:
@@ -145,6 +202,8 @@ def real_array(value, what: str) -> np.ndarray:
     or True is refused)."""
     if isinstance(value, (str, bytes)):
         raise TypeError(f"{what} must be numbers, got the string {value!r}")
+    if np.ma.isMaskedArray(value) and np.ma.getmaskarray(value).any():
+        raise ValueError(f"{what} has masked entries; give every value (np.ma.filled(a, value) fills them)")
     try:
         raw = np.asarray(value)
     except ValueError as e:   # ragged

@@ -210,7 +210,8 @@ FAST_MATH = ("-O2", "-ffast-math", "-fPIC", "-shared")
 
 def _massless_pendulum():
     (th,), (w,) = derive.coordinates("theta")
-    m, l, g = sp.symbols("m l g", positive=True)
+    m = sp.Symbol("m", real=True)     # (a positive m would refuse the value 0)
+    l, g = sp.symbols("l g", positive=True)
     model = derive.Model((th,), (w,), lagrangian=m * l**2 * w**2 / 2 + m * g * l * sp.cos(th),
                          params=[m, l, g], name="pendulum_m")
     return derive.euler_lagrange(model), {m: 0.0, l: 1.0, g: 9.81}

@@ -140,14 +140,50 @@ def test_nan_residual_is_a_failure_naming_the_step(cflags, cache_root):
 
 
 # -- 10.3 a singular Newton matrix is reported ----------------------------------------------------
+def _real_mass_pendulum():
+    """The pendulum with its mass declared real, not positive: m = 0 is then a legal value."""
+    (th,), (w,) = derive.coordinates("theta")
+    m = sp.Symbol("m", real=True)
+    l, g = sp.symbols("l g", positive=True)
+    model = derive.Model((th,), (w,), lagrangian=m * l**2 * w**2 / 2 + m * g * l * sp.cos(th),
+                         params=[m, l, g], name="pendulum_m")
+    return model, {"m": 1.0, "l": 1.0, "g": 9.81}
+
+
 @pytest.mark.parametrize("backend", ["vm", "c"])
 def test_zero_mass_pendulum_is_a_singular_newton_matrix(backend, cache_root):
+    model, values = _real_mass_pendulum()
+    eqs = derive.euler_lagrange(model)
+    sim = _vm(eqs) if backend == "vm" else solvers.compile(eqs, directory=cache_root)
+    with pytest.raises(solvers.SolverError, match="step 0 .*singular"):
+        sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=20, params=values | {"m": 0.0})
+
+
+def test_parameter_values_must_satisfy_their_symbols_assumptions():
+    """A parameter declared positive (or integer, ...) lets sympy simplify with it (sqrt(m**2) ->
+    m): a value outside it ran silently on equations that do not hold there. Refused by every
+    binder (run, run_batch per member, a trajectory problem), with the symbol and the fix."""
     ex = derive.models.pendulum()
     eqs = derive.euler_lagrange(ex.model)
-    sim = _vm(eqs) if backend == "vm" else solvers.compile(eqs, directory=cache_root)
-    params = {str(k): v for k, v in ex.params.items()} | {"m": 0.0}
-    with pytest.raises(solvers.SolverError, match="step 0 .*singular"):
-        sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=20, params=params)
+    sim = _vm(eqs)
+    m = ex.model.params[0]
+    with pytest.raises(derive.ModelError, match=r"m = 0.0 \(declared positive\)"):
+        sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=2, params=ex.params | {m: 0.0})
+    with pytest.raises(derive.ModelError, match=r"m = -1.0 in members \[1\] \(declared positive\)"):
+        sim.run_batch(q0=[0.5], v0=[0.0], h=0.01, steps=2, params=ex.params | {m: np.array([1.0, -1.0])})
+    n = sp.Symbol("n", integer=True)
+    (x,), (w,) = derive.coordinates("x")
+    osc = derive.Model((x,), (w,), lagrangian=w**2 / 2 - n**2 * x**2 / 2, params=[n], name="osc_n")
+    sim_n = _vm(derive.euler_lagrange(osc))
+    with pytest.raises(derive.ModelError, match=r"n = 2.5 \(declared integer\)"):
+        sim_n.run(q0=[0.5], v0=[0.0], h=0.01, steps=2, params={n: 2.5})
+    assert sim_n.run(q0=[0.5], v0=[0.0], h=0.01, steps=2, params={n: 2}).steps == 2
+    # sympy constants and 0-d arrays are numbers
+    assert sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=2, params=ex.params | {m: sp.pi}).params["m"] == np.pi
+    assert sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=2, params=ex.params | {m: np.array(2.0)}).params["m"] == 2.0
+    # a masked entry is not a value (it ran as the value under the mask)
+    with pytest.raises(ValueError, match="masked entries"):
+        sim.run(q0=np.ma.array([0.5], mask=[1]), v0=[0.0], h=0.01, steps=2, params=ex.params)
 
 
 # -- 10.9 re-entrant runs from threads, and the C call releases the GIL ---------------------------
@@ -242,8 +278,9 @@ def test_linearize_and_step_map_validate_their_arguments():
             f([np.nan, 0.0], **ok)
         with pytest.raises(ValueError, match="u given but the equations have no inputs"):
             f([0.3, 0.0], **(ok | {"u": [1.0]}))
+    model, values = _real_mass_pendulum()
     with pytest.raises(solvers.SolverError, match="singular"):
-        sim.linearize([0.3, 0.0], **(ok | {"params": {str(k): v for k, v in ex.params.items()} | {"m": 0.0}}))
+        _vm(derive.euler_lagrange(model)).linearize([0.3, 0.0], **(ok | {"params": values | {"m": 0.0}}))
 
 
 # -- 10.5 strings are never evaluated as code -----------------------------------------------------

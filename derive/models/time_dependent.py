@@ -22,7 +22,8 @@ def driven_pendulum() -> Example:
     """
     (th,), (w,) = coordinates("theta")
     t = _time()
-    m, l, g, A, om = sp.symbols("m l g A omega", positive=True)
+    m, l, g, om = sp.symbols("m l g omega", positive=True)
+    A = sp.Symbol("A", real=True)     # any torque amplitude, 0 included
     L = m * l**2 * w**2 / 2 + m * g * l * sp.cos(th)
     model = Model((th,), (w,), lagrangian=L, params=[m, l, g, A, om], forces=[A * sp.cos(om * t)], time=t,
                   name="driven_pendulum")
@@ -38,7 +39,8 @@ def kapitza_pendulum() -> Example:
     """
     (th,), (w,) = coordinates("theta")
     t = _time()
-    m, l, g, a, om = sp.symbols("m l g a omega", positive=True)
+    m, l, g, om = sp.symbols("m l g omega", positive=True)
+    a = sp.Symbol("a", nonnegative=True)     # a = 0: the pivot at rest
     yp = a * sp.cos(om * t)
     vx = l * sp.cos(th) * w
     vy = sp.diff(yp, t) + l * sp.sin(th) * w
