@@ -159,6 +159,9 @@ def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
     (dict(T=True), "T must be a positive final time"),
     (dict(T="2.0"), "T must be a positive final time"),
     (dict(bounds={sp.Symbol("u", real=True): ("-1", "1")}), r"must be a pair \(lo, hi\) of numbers"),
+    # an unbounded free final time: Ipopt failed at iteration 0 on a NaN guess (reported as infeasible?)
+    (dict(T=(1.0, np.inf)), "T_max must be finite"),
+    (dict(T=(1.0, None)), "T_max must be finite"),
 ])
 def test_bad_input_gives_clear_error(cart, change, match):
     ex, eqs = cart

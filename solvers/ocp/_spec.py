@@ -260,6 +260,9 @@ def check_time(T) -> tuple[bool, tuple[float, float]]:
         T_bounds = bounds_pair("T", T)
         if not T_bounds[0] > 0:
             raise ValueError(f"free final time bounds {T} must have T_min > 0")
+        if not math.isfinite(T_bounds[1]):
+            raise ValueError(f"free final time bounds {T}: T_max must be finite (the midpoint of the bounds is "
+                             "the first guess of T); give a generous finite T_max, e.g. a few times the T you expect")
         return True, T_bounds
     try:
         Tf = float(T)
