@@ -16,6 +16,7 @@ failure hold NaN, and ``failed_step`` / ``error`` say which members failed where
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import os
 import threading
@@ -93,12 +94,29 @@ class BatchTrajectory(Trajectory):
         return len(self.failed_step)
 
     def __getitem__(self, key):
-        """``batch["q"]``: a block, stacked (B, ...); ``batch[i]``: member i as a Trajectory."""
+        """``batch["q"]``: a block, stacked (B, ...); ``batch[i]``: member i as a Trajectory;
+        ``batch[i:j]``, ``batch[[i, j]]`` or ``batch[mask]``: those members as a BatchTrajectory."""
         if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
             if not -len(self) <= key < len(self):
                 raise IndexError(f"member {key} of a batch of {len(self)}")
             return self.member(int(key) % len(self))
+        if isinstance(key, (slice, list, np.ndarray)):
+            return self.select(key)
         return super().__getitem__(key)
+
+    def select(self, members) -> "BatchTrajectory":
+        """The members ``members`` (a slice, indices or a boolean mask of length B) as a batch."""
+        idx = np.arange(len(self))[members]
+
+        def take(d):
+            return {k: np.asarray(a)[idx] for k, a in d.items()}
+
+        return dataclasses.replace(
+            self, t=self.t[idx] if np.ndim(self.t) == 2 else self.t, states=take(self.states),
+            unknowns=take(self.unknowns), inputs=take(self.inputs), residual=self.residual[idx],
+            invariants=take(self.invariants), params=take(self.params), extra=take(self.extra),
+            failed_step=self.failed_step[idx], error=self.error[idx],
+            wall_time=self.wall_time * idx.size / max(len(self), 1))
 
     def __iter__(self) -> Iterator[Trajectory]:
         return (self.member(b) for b in range(len(self)))
@@ -148,11 +166,11 @@ def _batch_size(shapes: dict[str, int]) -> int:
 
 def _rows(a: np.ndarray, size: int, what: str) -> np.ndarray:
     """``a`` as (members, size): a single row (size,) or (1, size) is shared by all members."""
-    a = _floats(a, f"run_batch: {what}")
-    if a.ndim <= 1:
-        a = a.reshape(1, -1)
+    a = given = _floats(a, f"run_batch: {what}")
+    if a.ndim <= 1:   # one row shared by every member; for a block of size 1 also (B,): one value each
+        a = a.reshape(-1, 1) if size == 1 else a.reshape(1, -1)
     if a.ndim != 2 or a.shape[1] != size:
-        raise ValueError(f"run_batch: {what} has shape {a.shape}; expected ({size},) for every member "
+        raise ValueError(f"run_batch: {what} has shape {given.shape}; expected ({size},) for every member "
                          f"or (B, {size}) for one row per member")
     if not np.all(np.isfinite(a)):
         bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
@@ -274,6 +292,9 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
     """See :meth:`Simulator.run_batch`."""
     from ._simulate import _check_t0
 
+    if "store_every" in initial:   # a Simulator.run option, not initial data
+        raise TypeError("run_batch keeps every step (no store_every); thin the result instead, e.g. "
+                        "batch['q'][:, ::k], or run the members one by one with Simulator.run(store_every=k)")
     h, steps = _step_and_count(h, steps)
     if sim.eqs.time is not None and state0 is None and np.ndim(t0) > 0 and not isinstance(t0, (str, bytes)):
         initial = {"t0": t0} | initial  # one start time per member: initial data of the clock
@@ -294,7 +315,11 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
     if state0 is not None:
         lead |= {f"state0[{k!r}]": np.atleast_2d(_floats(v, f"run_batch: state0[{k!r}]")).shape[0]
                  for k, v in dict(state0).items()}
-    lead |= {k: np.atleast_2d(_floats(v, f"run_batch: initial data {k}")).shape[0] for k, v in initial.items()}
+    sizes = sim.eqs.initial_data.sizes
+    for k, v in initial.items():   # members per initial-data block, read as _rows reads them
+        a = _floats(v, f"run_batch: initial data {k}")
+        one = sizes.get(k[:-1] if k.endswith("0") else k) == 1 and a.ndim == 1
+        lead[k] = a.size if one else np.atleast_2d(a).shape[0]
     B = _batch_size(lead)
     start = time.perf_counter()
     if sim.library is not None:   # initial states in C too, unless the members start from states

@@ -532,12 +532,16 @@ class Simulator:
         x0 = self._state_vector(state0)
         return x0, self._guess_from_state(x0, p, h)
 
-    def _state_vector(self, state0: Mapping[str, object]) -> np.ndarray:
+    def _state_vector(self, state0: Mapping[str, object], what: str = "state0") -> np.ndarray:
         sizes = self.eqs.state.sizes
         if not isinstance(state0, Mapping) or set(state0) != set(sizes):
-            raise ValueError(f"state0 must give exactly the state blocks {list(sizes)}, got "
+            raise ValueError(f"{what} must give exactly the state blocks {list(sizes)}, got "
                              f"{list(state0) if isinstance(state0, Mapping) else type(state0).__name__}")
-        return np.concatenate([_vector(state0[n], size, f"state0[{n!r}]") for n, size in sizes.items()])
+        x = np.concatenate([_vector(state0[n], size, f"{what}[{n!r}]") for n, size in sizes.items()])
+        if self._clock is not None and not float(x[self._clock + 1]).is_integer():
+            raise ValueError(f"{what}['clock'] = {x[self._clock:self._clock + 2].tolist()}: the clock is (t_0, k) with k "
+                             "the number of steps taken, a whole number; give (t, 0) to start at time t")
+        return x
 
     def _inputs(self, u, steps: int) -> np.ndarray:
         nu = self._sizes["u"]
@@ -1065,6 +1069,8 @@ class Simulator:
         s = self._sizes
         p = self._binder.vector(params)
         x = _vector(x, s["x"], "x (the state)")
+        if h is None:
+            raise TypeError("the step size h is needed: pass h= (the step of the runs the result is for)")
         if s["u"] == 0:
             if u is not None and np.asarray(u).size:
                 raise ValueError("u given but the equations have no inputs")
@@ -1101,7 +1107,7 @@ class Simulator:
         if x is None:
             raise TypeError(f"{where}() needs the state: state={{{', '.join(repr(n) + ': ...' for n in self.eqs.state.names)}}} "
                             "(block name -> values, as Trajectory blocks) or x=<flat state vector>")
-        return self._state_vector(x) if isinstance(x, Mapping) else x
+        return self._state_vector(x, "state" if state is not None else "x") if isinstance(x, Mapping) else x
 
     def step_map(self, x=None, u=None, params=None, h=None, zg=None, *, state=None):
         """One step from the state (``state={"q": ..., "p": ...}`` by block, or a flat ``x``):

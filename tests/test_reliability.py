@@ -540,3 +540,31 @@ def _forced_tiny():
     (u,) = derive.inputs("u")
     return derive.euler_lagrange(derive.Model(q, v, lagrangian=v[0] ** 2 / 2 - q[0] ** 2 / 2, forces=[u], inputs=[u],
                                               name="forced_tiny"), "midpoint")
+
+
+def test_batch_selection_one_dof_rows_and_clear_messages():
+    """Audit 2 (minor): batch[0:1] raised TypeError (unhashable slice); a 1-DOF batch's q0 of shape
+    (B,) was reported as '(1, B)'; run_batch(store_every=2) was 'unknown initial data'; linearize
+    with state= spoke of 'state0' and without h of 'h = None'; a fractional clock step k ran."""
+    ex = derive.models.pendulum()
+    sim = _vm(derive.euler_lagrange(ex.model))
+    b = sim.run_batch(q0=[0.1, 0.5, 0.2], v0=[0.0], h=0.01, steps=3, params=ex.params)   # (B,) for n = 1
+    rows = sim.run_batch(q0=[[0.1], [0.5], [0.2]], v0=[0.0], h=0.01, steps=3, params=ex.params)
+    assert len(b) == 3 and np.array_equal(b["q"], rows["q"])
+    part = b[1:]
+    assert isinstance(part, solvers.BatchTrajectory) and len(part) == 2
+    np.testing.assert_array_equal(part["q"], b["q"][1:])
+    np.testing.assert_array_equal(part[1]["q"], b[2]["q"])
+    assert b[np.array([True, False, True])].params["m"].shape == (2,) and len(b[[0, 2]]) == 2
+    with pytest.raises(TypeError, match="keeps every step"):
+        sim.run_batch(q0=[0.1], v0=[0.0], h=0.01, steps=4, params=ex.params, store_every=2)
+    with pytest.raises(ValueError, match=r"^state must give exactly the state blocks"):
+        sim.linearize(state={"q": [0.1]}, params=ex.params, h=0.01)
+    with pytest.raises(TypeError, match="step size h is needed"):
+        sim.linearize(state={"q": [0.1], "p": [0.0]}, params=ex.params)
+    drv = derive.models.driven_pendulum()
+    sim_t = _vm(derive.euler_lagrange(drv.model))
+    with pytest.raises(ValueError, match=r"clock'\] = \[1.0, 2.5\].*whole number"):
+        sim_t.run(state0={"q": [0.1], "p": [0.0], "clock": [1.0, 2.5]}, params=drv.params, h=0.1, steps=2)
+    np.testing.assert_allclose(sim_t.run(state0={"q": [0.1], "p": [0.0], "clock": [1.0, 2.0]},
+                                         params=drv.params, h=0.1, steps=2).t, [1.2, 1.3, 1.4])
