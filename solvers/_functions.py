@@ -111,6 +111,7 @@ class StepFunctions:
         # ends it, and the measure computed below decides acceptance as in the C driver
         opts = {"abstol": self.tol, "abstolStep": float(self.rtol), "max_iter": self.max_iter,
                 "error_on_fail": False}
+        self._check_structural_rank()
         rf = ca.rootfinder(f"{name}_newton", "fast_newton", f, opts)
         X, ZG, U, P, H = (ca.MX.sym(n, f.sparsity_in(i)) for n, i in
                           (("x", 1), ("zg", 0), ("u", 2), ("p", 3), ("h", 4)))
@@ -121,6 +122,25 @@ class StepFunctions:
                            [self.update(Z, X, U, P, H), self.warm(Z, X, U, P, H), Z, rnorm,
                             self.invariants(Z, X, U, P, H)],
                            ["x", "zg", "u", "p", "h"], ["x_next", "zg_next", "z", "rnorm", "inv"])
+
+    def _check_structural_rank(self) -> None:
+        """Raise SolverError when dr/dz is singular at every state (its sparsity has rank < nz):
+        CasADi's rootfinder would refuse it with an internal message."""
+        J = self.residual.sparsity_jac(0, 0)
+        nz = J.size2()
+        rank = ca.sprank(J)
+        if rank >= nz:
+            return
+        from ._simulate import SolverError
+
+        names = [str(s) for s in self.eqs.unknowns.flat()]
+        unused = [names[j] for j in range(nz) if J.colind()[j + 1] == J.colind()[j]]
+        which = f"unknowns {unused} appear in no residual row" if unused else "some rows repeat others"
+        raise SolverError(
+            f"{self.eqs.name}: the Newton matrix d(residual)/d(unknowns) is singular at every state (structural "
+            f"rank {rank} of {nz}): {which}. E.g. a constraint that does not depend on the coordinates leaves "
+            "its multiplier undetermined; check the model's constraints (the C backend reports this as a singular "
+            "Newton matrix at step 0).", step=0)
 
     def compiled_jacobian(self, load) -> ca.Function:
         """``<name>_jacobian`` from a compiled library: ``load(fname)`` gives a generated function

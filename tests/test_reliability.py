@@ -568,3 +568,17 @@ def test_batch_selection_one_dof_rows_and_clear_messages():
         sim_t.run(state0={"q": [0.1], "p": [0.0], "clock": [1.0, 2.5]}, params=drv.params, h=0.1, steps=2)
     np.testing.assert_allclose(sim_t.run(state0={"q": [0.1], "p": [0.0], "clock": [1.0, 2.0]},
                                          params=drv.params, h=0.1, steps=2).t, [1.2, 1.3, 1.4])
+
+
+def test_structurally_singular_newton_matrix_is_a_solver_error_on_the_vm():
+    """An unknown in no residual row: CasADi's rootfinder raised its internal assertion
+    ('!sp_jac_.is_singular()', RuntimeError) on the VM; now a SolverError naming the unknown, like
+    the C backend's singular Newton matrix at step 0."""
+    import dataclasses
+
+    ex = derive.models.double_pendulum()
+    eqs = derive.euler_lagrange(ex.model, "midpoint")
+    r, (z0, z1) = list(eqs.residual), eqs.unknowns.flat()
+    bad = dataclasses.replace(eqs, residual=sp.Matrix([r[0].subs(z1, 0), r[1].subs(z1, 0)]))
+    with pytest.raises(solvers.SolverError, match=r"structural rank 1 of 2.*\['theta2_next'\] appear in no residual row"):
+        _vm(bad).run(q0=[0.1, 0.2], v0=[0.0, 0.0], h=0.01, steps=3, params=ex.params)
