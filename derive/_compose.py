@@ -13,6 +13,12 @@ themselves instead would nest them: the group update g tau makes each entry refe
 previous ones, 3^j terms at sub-step j.) A composition of symplectic (momentum-preserving) steps is symplectic (preserves the same
 momenta); the triple jump of a symmetric step of order 2k has order 2k + 2.
 
+Explicit time (Model(..., time=t)): the clock (t_0, k) is not chained like the other state. The
+base steps evaluate t_0 + (k + c) h with their own h; sub-step j is given the clock
+(t_k + (gamma_1 + ... + gamma_{j-1}) h, 0) and the step gamma_j h, so it runs at the times
+t_k + (gamma_1 + ... + gamma_{j-1} + c gamma_j) h, and the composed step updates the clock once,
+(t_0, k) -> (t_0, k + 1). The time axis t_0 + k h is then that of the base scheme.
+
 Why here and not as a sequence in the C driver: the composed step is an ordinary DiscreteEquations,
 so every consumer (both backends, trajectory optimisation, export, invariants) gets it for free,
 and the derivation stays inspectable; the price is one larger Newton system per step (m blocks)
@@ -29,6 +35,7 @@ import sympy as sp
 from ._errors import no_strings
 from ._equations import Blocks, DiscreteEquations
 from ._model import ModelError
+from ._time import CLOCK_BLOCK
 
 __all__ = ["compose", "triple_jump", "COMPOSITIONS"]
 
@@ -64,7 +71,10 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
         One scheme used for every sub-step, or one per sub-step (e.g. alternating variants). All
         must have the same state blocks (names and sizes), inputs, parameters and initial data.
     gammas : sequence of numbers
-        Step fractions (sum 1 for a consistent method), e.g. :func:`triple_jump` (4).
+        Step fractions h_j / h, e.g. :func:`triple_jump` (4) or ``[1/2, 1/2]``. They must sum to 1
+        (exactly for rationals, to 40 digits for other exact numbers, to 1e-12 relative for
+        floats): the composed step covers sum(gamma) h while the clock and ``Trajectory.t``
+        advance by h. Negative fractions (the triple jump's middle step) are allowed.
     order : int, optional
         The composed method's order, which the caller must know from the theory and tests (e.g. 4
         for the triple jump of a symmetric second-order step). Default: the sub-steps' order.
@@ -73,9 +83,23 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
     Returns
     -------
     DiscreteEquations
-        State and initial data of the sub-steps; unknown blocks ``<block>_<j>``; invariants of
-        the first sub-step (at gamma_1 h) except those depending on the state alone, which are
-        exact for the composed step too.
+        State and initial data of the sub-steps; unknown blocks ``<block>_<j>`` and the
+        intermediate states ``<state block>_after<j>`` (not for the clock); invariants of the
+        first sub-step (at gamma_1 h) except those depending on the state alone, which are exact
+        for the composed step too.
+
+    Raises
+    ------
+    ModelError
+        If the schemes differ in state, inputs or parameters, the counts of schemes and
+        coefficients do not match, or the coefficients are not numbers summing to 1.
+
+    Notes
+    -----
+    Non-autonomous equations (``Model(..., time=t)``, state block ``clock`` = (t_0, k)): sub-step j
+    runs at the times t_k + (gamma_1 + ... + gamma_{j-1} + c gamma_j) h of its rule's nodes c, and
+    the clock advances once per composed step, so ``Trajectory.t`` = t_0 + k h as for the base
+    scheme. ``compose(eqs, [1/2, 1/2])`` equals ``eqs`` at h/2 (every other node).
 
     Examples
     --------
@@ -87,7 +111,8 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
     (('omega_1', 'g_after1', 'mu_after1'), 4)
     """
     no_strings(gammas, "compose(gammas=)")   # sympify would run a string as code
-    gammas = [sp.nsimplify(g) if isinstance(g, float) else sp.sympify(g) for g in gammas]
+    given = list(gammas)
+    gammas = [sp.nsimplify(g) if isinstance(g, float) else sp.sympify(g) for g in given]
     subs = list(steps) if isinstance(steps, (list, tuple)) else [steps] * len(gammas)
     what = f"compose({subs[0].name if subs else '?'!r})"
     problems = []
@@ -108,20 +133,31 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
             problems.append(f"{e.scheme}: inputs or parameters differ from the first scheme's")
     if any(g.free_symbols for g in gammas):
         problems.append("the coefficients must be numbers")
+    elif gammas:
+        problems += _unit_sum_problems(given, gammas)
     if problems:
         raise ModelError(what, problems)
 
     base = subs[0]
     h = base.h
     state = base.state
-    current = {s: s for s in state.flat()}       # state symbols -> the state entering the next sub-step
+    # The clock (t_0, k) is not chained (see the module docstring): chained, it would tick once
+    # per sub-step and each sub-step would read t_0 + k gamma_j h. Sub-step j gets the clock
+    # (t_k + elapsed h, 0) and step gamma_j h instead; the composed step then advances it once.
+    clock = state[CLOCK_BLOCK] if base.time is not None else ()
+    chained = [(b, syms) for b, syms in state.items if not (clock and b == CLOCK_BLOCK)]
+    current = {s: s for _, syms in chained for s in syms}      # state entering the next sub-step
+    elapsed = sp.S.Zero                                        # gamma_1 + ... + gamma_{j-1}
     residual, unknowns, guess, warm, functions = [], [], [], [], {}
     first_invariants = None
     for j, (e, g) in enumerate(zip(subs, gammas), start=1):
         rename = {u: sp.Dummy(f"{u}_{j}", real=True) for u in e.unknowns.flat()}
-        own_state = dict(zip(e.state.flat(), state.flat()))
-        at = {**{s: current[t] for s, t in own_state.items()}, **rename, e.h: g * h,
-              **dict(zip(e.inputs.flat(), base.inputs.flat()))}
+        at = {s: current[t] for s, t in zip(e.state.flat(), state.flat()) if t in current}
+        if clock:
+            (start, count), (own_start, own_count) = clock, e.state[CLOCK_BLOCK]
+            at |= {own_start: start + (count + elapsed) * h, own_count: sp.S.Zero}
+        at |= {**rename, e.h: g * h, **dict(zip(e.inputs.flat(), base.inputs.flat()))}
+        elapsed += g
         residual += [r.xreplace(at) for r in e.residual]
         for (bname, syms) in e.unknowns.items:
             unknowns.append((f"{bname}_{j}", tuple(rename[s] for s in syms)))
@@ -130,22 +166,22 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
             guess.append((f"{bname}_{j}", tuple(x.xreplace({e.h: g * h}) for x in exprs)))
         if first_invariants is None:
             first_invariants = {k: M.xreplace(at) for k, M in e.invariants.items()}
-        nxt = [x.xreplace(at) for x in e.update.flat()]
+        nxt = {t: x.xreplace(at) for t, x in zip(state.flat(), e.update.flat()) if t in current}
         functions |= e.functions
         if j == len(gammas):
-            current = dict(zip(state.flat(), nxt))
+            current = nxt
             break
         # The state after sub-step j is an unknown of its own (residual s_j - update_j = 0): the
         # next sub-step is written in s_j, so expressions do not nest from sub-step to sub-step.
-        mid = {s: sp.Dummy(f"{s}_after{j}", real=True) for s in state.flat()}
-        residual += [mid[s] - x for s, x in zip(state.flat(), nxt)]
-        for (bname, syms) in state.items:
+        mid = {s: sp.Dummy(f"{s}_after{j}", real=True) for s in current}
+        residual += [mid[s] - x for s, x in nxt.items()]
+        for (bname, syms) in chained:
             unknowns.append((f"{bname}_after{j}", tuple(mid[s] for s in syms)))
             warm.append((f"{bname}_after{j}", tuple(mid[s] for s in syms)))
-        for (bname, exprs) in base.initial_state.items:
-            guess.append((f"{bname}_after{j}", exprs))
+            guess.append((f"{bname}_after{j}", base.initial_state[bname]))
         current = mid
-    update = Blocks(tuple((bname, tuple(current[s] for s in syms)) for bname, syms in state.items))
+    update = Blocks(tuple((bname, base.update[bname] if clock and bname == CLOCK_BLOCK   # (t_0, k + 1)
+                           else tuple(current[s] for s in syms)) for bname, syms in state.items))
     coeffs = ", ".join(str(sp.N(g, 6)) for g in gammas)
     return replace(
         base,
@@ -159,6 +195,28 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
         invariants=first_invariants,
         initial_guess=Blocks.from_pairs(guess),
         warm_start=Blocks.from_pairs(warm),
-        notes=tuple(base.notes) + (f"composition of {len(gammas)} sub-steps with h_j = gamma_j h, gamma = ({coeffs})",),
+        notes=tuple(base.notes) + (f"composition of {len(gammas)} sub-steps with h_j = gamma_j h, gamma = ({coeffs})",)
+        + (("sub-step j at the times t_k + (gamma_1 + ... + gamma_{j-1} + c gamma_j) h; the clock advances "
+             "once per composed step",) if clock else ()),
         functions=functions,
     )
+
+
+def _unit_sum_problems(given, gammas) -> list[str]:
+    """[] if the step fractions sum to 1, else the problem. Floats as given (nsimplify may round
+    them) to 1e-12 relative; rationals exactly; other exact numbers (2^(1/3) in the triple jump)
+    to 40 digits."""
+    total = sp.Add(*gammas)
+    if any(isinstance(g, float) for g in given) or total.has(sp.Float):
+        values = [complex(g) for g in given]
+        shown = sum(values)
+        off = abs(shown - 1) > 1e-12 * max(1.0, sum(abs(x) for x in values))
+        shown = shown.real if shown.imag == 0 else shown
+    else:
+        off = total != 1 if all(g.is_Rational for g in gammas) else abs(complex(sp.N(total - 1, 50))) > 1e-40
+        shown = total if total.is_Rational else sp.N(total, 15)
+    if not off:
+        return []
+    return [f"the coefficients sum to {shown}, not 1: the sub-steps would cover sum(gamma) h while "
+            "Trajectory.t advances by h (an inconsistent method); pass step fractions that sum to 1, "
+            "e.g. derive.triple_jump(4) or [1/2, 1/2], and choose h for the step length"]
