@@ -36,7 +36,7 @@ from ._groups import ORIENTATION_CHECK, MatrixGroup, Representation
 from ._model import ModelError, _velocity_hessian_singular
 from ._time import no_time_hint
 from ._rules import Rule, get_rule
-from ._errors import no_strings
+from ._errors import name_problem, no_strings
 from ._symbols import internal, internals
 
 __all__ = ["Advected", "Shape", "ReducedModel", "euler_poincare", "EP_RULES"]
@@ -158,8 +158,8 @@ class ReducedModel:
         G = self.group
         if not isinstance(G, MatrixGroup):
             raise ModelError(f"ReducedModel {self.name!r}", [f"group must be a MatrixGroup, got {type(G).__name__}"])
-        if not self.name.isidentifier():
-            problems.append(f"name {self.name!r} must be a valid identifier (it names C symbols)")
+        if problem := name_problem(self.name):
+            problems.append(problem)
         if len(self.xi) != G.dim:
             problems.append(f"{len(self.xi)} algebra symbols xi given but {G.name} has dimension {G.dim}; "
                             f"give one per basis element")

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
-from ._errors import no_strings
+from ._errors import name_problem, no_strings
 from ._model import ModelError
 
 __all__ = ["PlanarHamiltonian", "FourierModes", "ThetaTail", "NON_ANALYTIC"]
@@ -126,8 +126,8 @@ class PlanarHamiltonian:
         if self.frequency is not None:
             set_("frequency", sp.sympify(self.frequency))
 
-        if not self.name.isidentifier():
-            problems.append(f"name {self.name!r} must be a valid identifier (it names C symbols)")
+        if problem := name_problem(self.name):
+            problems.append(problem)
         if len(self.x) != 2:
             problems.append(f"x must hold exactly 2 symbols (x1, x2) for a planar system, got {len(self.x)}")
         if len(self.perturbation) != 2:

@@ -5,13 +5,16 @@ together in one :class:`ModelError`, with counts, so a user fixes a model in one
 """
 from __future__ import annotations
 
+import functools
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
-from collections import Counter
-
+import numpy as np
 import sympy as sp
-from ._errors import DmechError, no_strings
+from sympy.core.function import AppliedUndef
+
+from ._errors import DmechError, name_problem, no_strings
 
 __all__ = ["ModelError", "Model", "coordinates", "inputs", "velocity_name"]
 
@@ -39,7 +42,8 @@ def coordinates(names: str | Iterable[str], **assumptions) -> tuple[tuple[sp.Sym
     names : str or iterable of str
         Space- or comma-separated names, as for :func:`sympy.symbols`.
     **assumptions
-        Passed to :func:`sympy.Symbol` (``real=True`` is the default).
+        Passed to :func:`sympy.Symbol` (``real=True`` is the default). Assumptions narrower than
+        real (``positive``, ``integer``, ...) are refused: coordinates range over all reals.
 
     Returns
     -------
@@ -60,6 +64,8 @@ def coordinates(names: str | Iterable[str], **assumptions) -> tuple[tuple[sp.Sym
     assumptions.setdefault("real", True)
     q = tuple(sp.Symbol(n, **assumptions) for n in names)
     v = tuple(sp.Symbol(velocity_name(n), **assumptions) for n in names)
+    if problem := _narrowing_problem(q, "coordinates", "derive.coordinates"):
+        raise ModelError("coordinates()", [problem])
     return q, v
 
 
@@ -97,7 +103,8 @@ class Model:
     ----------
     q, v : sequence of Symbol
         Configuration coordinates and their velocities (same length), e.g. from
-        :func:`coordinates`.
+        :func:`coordinates`: real, with no sign or integer assumptions (sympy would simplify L
+        with them, e.g. ``sqrt(x**2)`` to ``x``, although a run lets them take any real value).
     lagrangian : sympy.Expr
         L(q, v; params).
     params : sequence of Symbol
@@ -109,9 +116,11 @@ class Model:
     forces : sequence of Expr, optional
         Generalised forces F(q, v, u), one per coordinate (virtual work F . dq).
     inputs : sequence of Symbol, optional
-        Control inputs u appearing in ``forces``.
+        Control inputs u appearing in ``forces`` (real, as from :func:`inputs`).
     name : str
-        Used for generated file names.
+        Used for generated function and file names, so it follows CasADi's rule: an ASCII letter
+        first, then ASCII letters, digits and single underscores, no trailing underscore, not
+        ``null``, ``jac`` or ``hess``, at most 64 characters.
     allow_degenerate : bool
         Accept a singular velocity Hessian (for the Lagrange–Dirac route).
     time : Symbol, optional
@@ -156,8 +165,10 @@ class Model:
             raise ModelError(f"Model {self.name!r}", [*problems, "lagrangian must be a sympy expression "
                                                       f"L(q, v; params), got {type(self.lagrangian).__name__}"])
         set_("lagrangian", L)
-        if not self.name.isidentifier():
-            problems.append(f"name {self.name!r} must be a valid identifier (it names C symbols)")
+        if problem := name_problem(self.name):
+            problems.append(problem)
+        lagrangian_unevaluable = _unevaluable(L, "the Lagrangian")
+        problems += lagrangian_unevaluable
 
         q, v = self.q, self.v
         if not q:
@@ -168,6 +179,10 @@ class Model:
             bad = [s for s in getattr(self, key) if not isinstance(s, sp.Symbol)]
             if bad:
                 problems.append(f"{key} must hold plain sympy Symbols; not symbols: {bad}")
+        for key, what, maker in (("q", "coordinates", "derive.coordinates"), ("v", "velocities", None),
+                                 ("inputs", "inputs", "derive.inputs")):
+            if problem := _narrowing_problem(getattr(self, key), what, maker):
+                problems.append(problem)
         tset = _check_time(self.time, problems)
         all_syms = [*q, *v, *self.params, *self.inputs, *tset]
         counts = Counter(all_syms)   # (list.count per symbol was quadratic: 0.7 s for 40 links)
@@ -194,19 +209,37 @@ class Model:
                     f"forces has {len(self.forces)} entries but there are {len(q)} coordinates; "
                     "give one generalised force per coordinate")
             for i, f in enumerate(self.forces):
+                problems += _unevaluable(f, f"forces[{i}]")
                 undeclared(f, f"forces[{i}]", qset | vset | uset | pset)
         for i, c in enumerate(self.holonomic):
+            if bad := _unevaluable(c, f"holonomic[{i}]"):
+                problems += bad
+                continue
             undeclared(c, f"holonomic[{i}]", qset | pset)
             if c.free_symbols & vset:
                 problems.append(f"holonomic[{i}] depends on velocities; give it as nonholonomic= instead")
+            elif not c.free_symbols & qset:   # its multiplier would make every step's Newton matrix singular
+                problems.append(
+                    f"holonomic[{i}] = {c} does not depend on the coordinates q "
+                    f"({'it is identically zero' if c == 0 else 'only on parameters or time'}), so it "
+                    "constrains no motion; remove it (a holonomic constraint is phi(q) = 0)")
         for i, c in enumerate(self.nonholonomic):
+            if bad := _unevaluable(c, f"nonholonomic[{i}]"):
+                problems += bad
+                continue
             undeclared(c, f"nonholonomic[{i}]", qset | vset | pset)
-            if not _linear_homogeneous_in(c, v):
+            if c == 0:
+                problems.append(f"nonholonomic[{i}] is identically zero, so it constrains nothing; remove it")
+            elif not c.free_symbols & vset:
+                problems.append(
+                    f"nonholonomic[{i}] = {c} does not depend on the velocities v; a constraint on q alone "
+                    "is holonomic: give it as holonomic= (a nonholonomic constraint is A(q) v = 0)")
+            elif not _linear_homogeneous_in(c, v):
                 problems.append(
                     f"nonholonomic[{i}] = {c} is not linear and homogeneous in the velocities "
                     "(A(q) v = 0 is required); affine or nonlinear velocity constraints are not supported")
 
-        if not (self.lagrangian.free_symbols & vset) and q:
+        if q and not lagrangian_unevaluable and not (self.lagrangian.free_symbols & vset):
             problems.append("the Lagrangian does not depend on the velocities v; there is no dynamics to derive")
         elif len(q) == len(v) and not problems:
             if _velocity_hessian_singular(self.lagrangian, q, v, (*self.params, *tset)):
@@ -276,18 +309,152 @@ def _linear_homogeneous_in(expr: sp.Expr, v: Sequence[sp.Symbol]) -> bool:
     return all(sum(m) == 1 for m in poly.monoms()) if poly.monoms() else True
 
 
-def _array_evaluator(expr: sp.Expr, symbols):
-    """``f(*arrays)``: ``expr`` evaluated elementwise with numpy by one walk over its distinct
-    subexpressions, or None if it holds anything but arithmetic and elementary functions.
+_REAL_FACTS = sp.Symbol("x", real=True).assumptions0
 
-    What lambdify does, without printing ``expr`` as Python source first (0.5–3 s for the
-    Lagrangian of a 20- to 40-link chain, which made this check most of building the model)."""
-    import numpy as np
 
-    unary = {sp.sin: np.sin, sp.cos: np.cos, sp.tan: np.tan, sp.exp: np.exp, sp.log: np.log,
-             sp.sinh: np.sinh, sp.cosh: np.cosh, sp.tanh: np.tanh, sp.asin: np.arcsin,
-             sp.acos: np.arccos, sp.atan: np.arctan, sp.Abs: np.abs}
-    order, seen, stack = [], set(), [(expr, False)]
+def _narrowing_assumptions(s: sp.Symbol) -> dict:
+    """The assumptions of ``s`` narrower than real=True (positive, integer, nonzero, ...), as declared."""
+    if all(_REAL_FACTS.get(k) == val for k, val in s.assumptions0.items()):
+        return {}
+    declared = getattr(s, "_assumptions_orig", None) or s.assumptions0   # what the user wrote, if known
+    return {k: val for k, val in declared.items() if _REAL_FACTS.get(k) != val} or dict(s.assumptions0)
+
+
+def _narrowing_problem(syms, what: str, maker: str | None) -> str | None:
+    """The problem for coordinates, velocities or inputs declared positive, integer, ...; or None.
+
+    ``maker`` is the dmech function that makes such symbols real (``derive.coordinates``), if any."""
+    bad = [(s, _narrowing_assumptions(s)) for s in syms if isinstance(s, sp.Symbol)]
+    bad = [(s, a) for s, a in bad if a]
+    if not bad:
+        return None
+    listed = ", ".join(f"{s} ({', '.join(f'{k}={val}' for k, val in sorted(a.items()))})" for s, a in bad)
+    example = f"sp.Symbol({str(bad[0][0])!r}, real=True)"
+    if maker:
+        example = f"{maker}({' '.join(str(s) for s, _ in bad)!r}) or {example}"
+    return (f"{what} must be declared real, with no sign or integer assumptions, but {listed}: sympy "
+            "simplifies with such assumptions as if the value could never leave that set (sqrt(x**2) "
+            f"becomes x for a positive x), while a run lets {what} take any real value, so it would silently "
+            f"use a different Lagrangian. Declare them with real=True only, e.g. {example} (parameters may "
+            "keep positive=True)")
+
+
+def _unevaluable(expr: sp.Expr, where: str) -> list[str]:
+    """Problems that make ``expr`` impossible to evaluate: non-finite constants, undefined functions."""
+    out = []
+    bad = sorted({str(a) for a in expr.atoms() if a.is_number and a.is_finite is not True})   # nan, oo, zoo
+    if bad:
+        out.append(f"{where} contains the non-finite constant{'s' * (len(bad) > 1)} {', '.join(bad)} "
+                   "(nan, oo or zoo = complex infinity, e.g. from sp.S(1)/0 or a float('nan')), so it "
+                   "cannot be evaluated; build it from finite numbers")
+    funcs = sorted({str(f.func) for f in expr.atoms(AppliedUndef)})
+    if funcs:
+        out.append(f"{where} uses the undefined function{'s' * (len(funcs) > 1)} {', '.join(funcs)} "
+                   "(sp.Function(...) applied to arguments), which cannot be compiled; write it out as an "
+                   "explicit expression (e.g. k*x**2 instead of f(x)); sympy.physics.mechanics "
+                   "dynamicsymbols are converted by derive.from_mechanics")
+    return out
+
+
+_HESSIAN_RANK_TOL = 1e-10   # sigma_min/sigma_max at or below: singular (the jets are exact to round-off)
+_HESSIAN_ZERO_TOL = 1e-12   # |d2L/dv2| at or below this times the size of its terms: zero (L affine in v)
+# (scale, signed) of the sample points, tried in turn until enough give a finite Hessian: the
+# domain of L may need larger or smaller values (sqrt(x - 2), exp(1000 x) v**2) or negative ones
+_SAMPLE_PLAN = ((1, False), (3, False), (0.1, False), (10, False), (1, True), (0.01, False),
+                (0.1, True), (10, True), (100, False), (30, True))
+
+
+def _velocity_hessian_singular(L: sp.Expr, q, v, params, samples: int = 2) -> bool:
+    """Is d2L/dv2 singular for generic (q, v, params)? Exact derivatives at random points.
+
+    The terms of L that depend on v are differentiated by second-order Taylor jets along e_i and
+    e_i + e_j, which is exact up to round-off whatever the scale of L: a constant 1e7 in L, a
+    potential exp(30 x) or a mass ratio of 1e-7 change nothing (central differences of L had an
+    error of eps |L| / step^2). The Hessian is singular when sigma_min <= 1e-10 sigma_max, or when
+    it is zero against the size of its terms. Sample values respect each symbol's assumptions
+    (integer parameters get integers, positive ones positive values) and points where L or the
+    Hessian is not finite (sqrt(x - 2) at x < 2) are skipped. If no point decides, or the v terms
+    hold a function the jets do not differentiate (Piecewise, Max, ...), the Hessian is taken as
+    regular: a singular one then shows as a singular Newton matrix when stepping, never as a wrong
+    answer. (sympy's symbolic Hessian of a 20-link chain takes seconds.)
+    """
+    n = len(v)
+    if n == 0:
+        return False
+    terms = sp.Add.make_args(L.as_independent(*v, as_Add=True)[1])   # terms free of v do not count
+    consts = [*q, *params]
+    jets = _jet_evaluator(terms, consts, v)
+    if jets is None:
+        return False
+    pairs = [(i, i) for i in range(n)] + [(i, j) for i in range(n) for j in range(i + 1, n)]
+    U = np.zeros((n, len(pairs)))
+    for k, (i, j) in enumerate(pairs):
+        U[i, k] = U[j, k] = 1.0
+    rng = np.random.default_rng(12345)
+    singular = 0
+    for scale, signed in _SAMPLE_PLAN:
+        at = [_sample(s, rng, scale, signed) for s in consts]
+        v0 = np.array([_sample(s, rng, scale, signed) for s in v])
+        c = jets(at, v0, U)            # t**2 coefficient of each term along v0 + t U[:, k]: u^T H u / 2
+        total, size = c.sum(axis=0), np.abs(c).sum(axis=0)
+        if not np.all(np.isfinite(size)):
+            continue
+        half = total[:n]               # H_ii / 2
+        H = np.diag(2 * half)
+        for k, (i, j) in enumerate(pairs[n:], n):
+            H[i, j] = H[j, i] = total[k] - half[i] - half[j]
+        sv = np.linalg.svd(H, compute_uv=False)
+        if sv[0] > _HESSIAN_ZERO_TOL * 2 * size.max() and sv[-1] > _HESSIAN_RANK_TOL * sv[0]:
+            return False
+        singular += 1
+        if singular == samples:
+            return True
+    return singular > 0
+
+
+def _sample(sym: sp.Symbol, rng, scale: float, signed: bool) -> float:
+    """A random value of ``sym`` of magnitude about ``scale`` that satisfies its assumptions."""
+    tries = ([sp.Integer(int(k)) for k in rng.permutation(np.arange(1, 9))] if sym.is_integer
+             else [sp.Float(rng.uniform(0.3, 1.7) * scale)])
+    tries = [-x for x in tries] + tries if signed and rng.random() < 0.5 else tries + [-x for x in tries]
+    facts = sym.assumptions0
+    for x in (*tries, sp.S.Zero):
+        if all(getattr(x, f"is_{k}") in (None, val) for k, val in facts.items()):
+            return float(x)
+    return float(tries[0])
+
+
+# numpy f, f', f'' of the functions the jets differentiate
+_UNARY = {
+    sp.sin: (np.sin, np.cos, lambda a: -np.sin(a)),
+    sp.cos: (np.cos, lambda a: -np.sin(a), lambda a: -np.cos(a)),
+    sp.tan: (np.tan, lambda a: 1 + np.tan(a)**2, lambda a: 2 * np.tan(a) * (1 + np.tan(a)**2)),
+    sp.exp: (np.exp, np.exp, np.exp),
+    sp.log: (np.log, lambda a: 1 / a, lambda a: -1 / a**2),
+    sp.sinh: (np.sinh, np.cosh, np.sinh),
+    sp.cosh: (np.cosh, np.sinh, np.cosh),
+    sp.tanh: (np.tanh, lambda a: 1 - np.tanh(a)**2, lambda a: -2 * np.tanh(a) * (1 - np.tanh(a)**2)),
+    sp.asin: (np.arcsin, lambda a: 1 / np.sqrt(1 - a**2), lambda a: a / (1 - a**2)**1.5),
+    sp.acos: (np.arccos, lambda a: -1 / np.sqrt(1 - a**2), lambda a: -a / (1 - a**2)**1.5),
+    sp.atan: (np.arctan, lambda a: 1 / (1 + a**2), lambda a: -2 * a / (1 + a**2)**2),
+    sp.Abs: (np.abs, np.sign, np.zeros_like),
+}
+
+
+def _jet_evaluator(terms, consts, v):
+    """``f(at, v0, U)``: the t**2 Taylor coefficient of each of ``terms`` along v = v0 + t U[:, k],
+    for every column k of U, with ``consts`` = ``at``; or None if a term holds a function of v that
+    the jets do not differentiate.
+
+    A jet (a, b, c) is a + b t + c t^2, one entry per column; a subexpression free of v is a plain
+    number (so f'(a) is never needed there, e.g. sqrt at 0). One walk over the distinct
+    subexpressions, without printing L as Python source as lambdify does (0.5–3 s for the
+    Lagrangian of a 20- to 40-link chain)."""
+    vindex = {s: i for i, s in enumerate(v)}
+    cindex = {s: i for i, s in enumerate(consts)}
+    vset = set(v)
+    values = {}   # v-free nodes the jets do not know: their value, lambdified
+    order, seen, stack = [], set(), [(t, False) for t in terms]
     while stack:                                   # post-order over distinct nodes
         e, done = stack.pop()
         if done:
@@ -296,89 +463,115 @@ def _array_evaluator(expr: sp.Expr, symbols):
         if e in seen:
             continue
         seen.add(e)
-        if isinstance(e, sp.Symbol):
-            if e not in symbols:
-                return None
-        elif e.is_Number or isinstance(e, sp.NumberSymbol):
-            if not e.is_real:
-                return None
-        elif isinstance(e, (sp.Add, sp.Mul, sp.Pow)) or type(e) in unary or isinstance(e, sp.atan2):
+        if isinstance(e, (sp.Add, sp.Mul, sp.Pow, sp.atan2)) or type(e) in _UNARY:
             stack.append((e, True))
             stack.extend((a, False) for a in e.args)
             continue
-        else:
-            return None
+        if isinstance(e, sp.Symbol):
+            if e not in vindex and e not in cindex:
+                return None
+        elif not (e.is_Number or isinstance(e, sp.NumberSymbol)):
+            if e.free_symbols & vset:
+                return None
+            values[e] = _value_function(e, consts)
         order.append(e)
-    index = {s: i for i, s in enumerate(symbols)}
 
-    def f(*args):
+    def f(at, v0, U):
+        m = U.shape[1]
         val = {}
         with np.errstate(all="ignore"):
             for e in order:
-                if e in val:
-                    continue
-                if isinstance(e, sp.Symbol):
-                    r = np.asarray(args[index[e]], dtype=float)
+                if e in values:
+                    r = values[e](at)
+                elif isinstance(e, sp.Symbol):
+                    i = vindex.get(e)
+                    r = np.float64(at[cindex[e]]) if i is None else (np.full(m, v0[i]), U[i], np.zeros(m))
                 elif e.is_Number or isinstance(e, sp.NumberSymbol):
-                    r = float(e)
+                    r = _float(e)
                 elif isinstance(e, sp.Add):
-                    r = sum((val[a] for a in e.args[1:]), val[e.args[0]])
+                    r = functools.reduce(_jet_add, (val[a] for a in e.args))
                 elif isinstance(e, sp.Mul):
-                    r = val[e.args[0]]
-                    for a in e.args[1:]:
-                        r = r * val[a]
+                    r = functools.reduce(_jet_mul, (val[a] for a in e.args))
                 elif isinstance(e, sp.Pow):
-                    r = np.power(val[e.args[0]], val[e.args[1]]) if not e.args[1].is_Integer \
-                        else val[e.args[0]] ** int(e.args[1])
+                    r = _jet_pow(val[e.args[0]], val[e.args[1]])
                 elif isinstance(e, sp.atan2):
-                    r = np.arctan2(val[e.args[0]], val[e.args[1]])
+                    y, x = val[e.args[0]], val[e.args[1]]   # atan2 = atan(y/x) + a constant branch
+                    r = _jet_unary(_UNARY[sp.atan], _jet_mul(y, _jet_pow(x, np.float64(-1))))
+                    r = (np.arctan2(_value(y), _value(x)), r[1], r[2]) if isinstance(r, tuple) else np.arctan2(y, x)
                 else:
-                    r = unary[type(e)](val[e.args[0]])
+                    r = _jet_unary(_UNARY[type(e)], val[e.args[0]])
                 val[e] = r
-        return val[expr]
+        out = np.zeros((len(terms), m))
+        for i, t in enumerate(terms):
+            if isinstance(val[t], tuple):
+                out[i] = val[t][2]
+        return out
 
     return f
 
 
-def _velocity_hessian_singular(L: sp.Expr, q, v, params, samples: int = 2) -> bool:
-    """Is d2L/dv2 singular for generic (q, v, params)? Numerically, at random points.
+def _float(x) -> np.float64:
+    try:
+        return np.float64(float(x))
+    except (TypeError, ValueError, OverflowError):   # complex, zoo, ...: not a real number
+        return np.float64(np.nan)
 
-    Central second differences of a lambdified L (step 1e-4): exact for L quadratic in v up to
-    round-off (~1e-8 relative), and within ~1e-8 otherwise, against a singularity threshold of
-    1e-6 on sigma_min / sigma_max. sympy's symbolic Hessian of a 20-link chain takes seconds.
-    """
-    import numpy as np
 
-    n = len(v)
-    f_vec = _array_evaluator(L, [*q, *v, *params])
-    if f_vec is None:   # something the evaluator does not know: let lambdify print it
-        f_vec = sp.lambdify([*q, *v, *params], L, modules=["numpy", "scipy"])
+def _value_function(e: sp.Expr, consts):
+    """``g(at)``: the value of a subexpression free of v that the jets do not know (Piecewise, erf, ...)."""
+    try:
+        g = sp.lambdify(consts, e, modules=["numpy", "scipy"])
+    except Exception:   # noqa: BLE001  (not printable: the point just counts as not finite)
+        return lambda at: np.float64(np.nan)
 
-    def f(*args):
+    def value(at):
         try:
-            return np.asarray(f_vec(*args), dtype=float)
-        except (TypeError, ValueError, NameError):  # a function numpy cannot vectorise
-            # (lambdified only then: printing a large L costs as much as the whole check)
-            f_scalar = sp.lambdify([*q, *v, *params], L, modules=["math", "mpmath"])
-            return np.array([float(f_scalar(*a)) for a in zip(*np.broadcast_arrays(*args))])
+            return _float(g(*at))
+        except Exception:   # noqa: BLE001
+            return np.float64(np.nan)
 
-    rng = np.random.default_rng(12345)
-    d = 1e-4
-    for _ in range(samples):
-        qp = rng.uniform(0.3, 1.7, len(q) + len(params))
-        v0 = rng.uniform(0.3, 1.7, n)
-        E = np.eye(n) * d
-        pairs = [(i, j) for i in range(n) for j in range(i, n)]
-        signs = ((1, 1), (1, -1), (-1, 1), (-1, -1))
-        V = np.array([v0 + a * E[i] + b * E[j] for i, j in pairs for a, b in signs]).T
-        args = [np.full(V.shape[1], x) for x in qp[:len(q)]] + list(V) + [np.full(V.shape[1], x) for x in qp[len(q):]]
-        vals = np.broadcast_to(np.asarray(f(*args), dtype=float), (V.shape[1],)).reshape(-1, 4)
-        H = np.empty((n, n))
-        for (i, j), (pp, pm, mp, mm) in zip(pairs, vals):
-            H[i, j] = H[j, i] = (pp - pm - mp + mm) / (4 * d**2)
-        s = np.linalg.svd(H, compute_uv=False)
-        # round-off in H is ~eps |L| / d^2 ~ 2e-8 |L|: a Hessian that small is zero (L affine in v)
-        noise = 1e-6 * max(1.0, float(np.abs(vals).max()))
-        if np.all(np.isfinite(s)) and s[0] > noise and s[-1] > 1e-6 * s[0]:
-            return False
-    return True
+    return value
+
+
+# Second-order jets: (a, b, c) stands for a + b t + c t^2 (arrays, one entry per direction); a
+# plain number is a subexpression free of v (free of t).
+def _value(x):
+    return x[0] if isinstance(x, tuple) else x
+
+
+def _jet_add(x, y):
+    if not isinstance(x, tuple) and not isinstance(y, tuple):
+        return x + y
+    if not isinstance(x, tuple):
+        x, y = y, x
+    return (x[0] + y, x[1], x[2]) if not isinstance(y, tuple) else (x[0] + y[0], x[1] + y[1], x[2] + y[2])
+
+
+def _jet_mul(x, y):
+    if not isinstance(x, tuple) and not isinstance(y, tuple):
+        return x * y
+    if not isinstance(x, tuple):
+        x, y = y, x
+    if not isinstance(y, tuple):
+        return (x[0] * y, x[1] * y, x[2] * y)
+    return (x[0] * y[0], x[0] * y[1] + x[1] * y[0], x[0] * y[2] + x[1] * y[1] + x[2] * y[0])
+
+
+def _jet_unary(fns, x):
+    f, f1, f2 = fns
+    if not isinstance(x, tuple):
+        return f(x)
+    a, b, c = x
+    d1 = f1(a)
+    return (f(a), d1 * b, d1 * c + f2(a) * b * b / 2)
+
+
+def _jet_pow(x, y):
+    if not isinstance(y, tuple):
+        if not isinstance(x, tuple):
+            return np.power(x, y)
+        a, b, c = x
+        d1 = y * np.power(a, y - 1)
+        return (np.power(a, y), d1 * b, d1 * c + y * (y - 1) / 2 * np.power(a, y - 2) * b * b)
+    # a v-dependent exponent: x**y = exp(y log x)
+    return _jet_unary(_UNARY[sp.exp], _jet_mul(y, _jet_unary(_UNARY[sp.log], x)))

@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 
 import sympy as sp
 
-from ._errors import no_strings
+from ._errors import name_problem, no_strings
 from ._model import ModelError
 
 __all__ = ["LinearRFDE", "History", "StepsSolution", "method_of_steps", "breakpoints", "NonlinearRFDE"]
@@ -119,7 +119,9 @@ class History:
     value0 : sequence or Matrix, length n
         phi(0), the value at theta = 0. Required: an element of M^p is a pair.
     segment : sequence or Matrix of Expr in ``theta``, length n
-        phi on [-r, 0). Constants are allowed.
+        phi on [-r, 0). Constants are allowed. The numerical solvers need it bounded: each
+        smooth piece real and finite on its closed interval (1/theta, finite at every node the
+        solver uses but not integrable, is refused with ``solvers.RFDEError``).
     theta : Symbol
         The history variable.
 
@@ -247,8 +249,8 @@ class LinearRFDE:
         if bad:
             problems.append(f"params must be sympy Symbols; not symbols: {bad}")
         pset = set(params)
-        if not str(self.name).isidentifier():
-            problems.append(f"name {self.name!r} must be a valid identifier (it names C symbols)")
+        if problem := name_problem(self.name):
+            problems.append(problem)
 
         def check_const(M, what):
             extra = M.free_symbols - pset
