@@ -46,6 +46,13 @@ class MelnikovError(DmechError, ValueError):
     """The analysis cannot proceed (no centre, empty family, shooting failed, ...)."""
 
 
+#: The largest N-vs-2N period error estimate |T_N - T_2N| / T accepted for a query near the family's end.
+PERIOD_TOL = 1e-8
+#: Distances to the family's end (fractions of the family's width) where the estimate is checked, in order.
+_DELTAS = 10.0 ** (-np.arange(1, 65) / 4)
+_MIN_STEPS = 16   # the fewest RK8 steps per orbit accepted; whether they resolve the orbits is checked
+
+
 @dataclass(frozen=True)
 class Check:
     """One verified (or failed) hypothesis: ``ok`` True/False, and how it was decided."""
@@ -205,9 +212,13 @@ def melnikov(model: PlanarHamiltonian, params: Mapping[sp.Symbol, float] | None 
         accuracy the resonances are solved to);
         required when no saddle level is found within ``radius``.
     radius : float
-        How far from the centre to look for the end of the family.
+        How far from the centre to look for the end of the family (positive).
     steps : int
-        RK8 steps per orbit (in the flow angle); the accuracy check uses twice as many.
+        RK8 steps per orbit (in the flow angle), at least 16; the accuracy check uses twice as
+        many. Queries are accepted where the steps resolve the orbits (see
+        :meth:`MelnikovAnalysis.resolved_interval`).
+    shoot_steps : int
+        RK8 steps in time over the shooting interval (positive).
     backend : {'c', 'vm'}
 
     Raises
@@ -215,7 +226,8 @@ def melnikov(model: PlanarHamiltonian, params: Mapping[sp.Symbol, float] | None 
     ModelError
         Missing or non-positive parameter values, nu <= 0.
     MelnikovError
-        No centre near the guess, alpha_range outside the closed level sets.
+        centre or direction not a 2-vector, steps not an integer >= 16, no centre near the guess,
+        alpha_range outside the closed level sets or where ``steps`` do not resolve the orbits.
     """
     return MelnikovAnalysis(model, dict(params or {}), centre, direction=direction, parameter=parameter,
                             alpha_range=alpha_range, radius=radius, steps=steps, shoot_steps=shoot_steps,
@@ -309,12 +321,25 @@ class MelnikovAnalysis:
         if e.shape != (2,) or not np.linalg.norm(e) > 0:
             raise MelnikovError(f"direction must be a non-zero 2-vector, got {direction!r}")
         self.e = e / np.linalg.norm(e)
-        self.f: MelnikovFunctions = build_melnikov_functions(model, steps=steps, shoot_steps=shoot_steps,
+        c = real_array(centre, "centre")
+        if c.shape != (2,):
+            raise MelnikovError(f"centre must be a 2-vector (a guess (x1, x2) of the centre), got shape {c.shape}: "
+                                f"{centre!r}")
+        for name, v, least in (("steps", steps, _MIN_STEPS), ("shoot_steps", shoot_steps, 1)):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < least:
+                raise MelnikovError(f"{name} must be an integer >= {least} (RK8 steps per "
+                                    f"{'orbit' if name == 'steps' else 'shooting interval'}), got {v!r}")
+        rad = real_array(radius, "radius")
+        if rad.ndim != 0 or not 0 < rad < np.inf:
+            raise MelnikovError(f"radius must be a positive finite number (how far from the centre to look for the "
+                                f"end of the family), got {radius!r}")
+        self.f: MelnikovFunctions = build_melnikov_functions(model, steps=int(steps), shoot_steps=int(shoot_steps),
                                                              backend=backend)
         self._maps: dict = {}
-        self.centre, self.h_centre, self.s_h = self._find_centre(real_array(centre, "centre"))
+        self._checked, self._failed = 0, None   # the resolution check on _DELTAS (see _check_resolved)
+        self.centre, self.h_centre, self.s_h = self._find_centre(c)
         self.sigma = -self.s_h   # minimum of H: clockwise (x1' = H_x2), maximum: counter-clockwise
-        self.end = self._find_end(radius)
+        self.end = self._find_end(float(rad))
         self.r_end = self._r_of_h(np.array([self.end.alpha]), 0.0, self._ray_limit)[0] if self.end.kind == "separatrix" \
             else self._ray_limit
         self.alpha_range = self._set_range(alpha_range)
@@ -326,6 +351,8 @@ class MelnikovAnalysis:
     # -- family -------------------------------------------------------------------------------
     def _ham(self, X: np.ndarray):
         n = X.shape[1]
+        if n == 0:   # CasADi cannot map over zero points
+            return np.zeros(0), np.zeros((2, 0)), np.zeros((2, 0))
         F = self._maps.setdefault(("ham", n), self.f.ham.map(n))
         H, g, h = F(X, self.p)
         return np.array(H).ravel(), np.array(g), np.array(h)   # h: 2 x 2n (Hessians side by side)
@@ -417,25 +444,28 @@ class MelnikovAnalysis:
                                     f"({self.parameter} of closed orbits around the centre)")
             # stop short of the separatrix where T -> infinity: back off until the period error
             # estimate (N vs 2N steps) is below 1e-12 (the resonances are
-            # solved to 1e-12 relative in T, issue 6 point 3)
+            # solved to 1e-12 relative in T, issue 6 point 3); at most half-way, so that lo < hi
             d = full[1] - full[0]
-            lo = full[0] + 1e-4 * d
-            for k in range(12):
-                hi = full[1] - 1e-3 * 2**k * d if self.s_h > 0 or self.parameter == "amplitude" else None
-                if hi is None:   # maximum centre, energy: the family runs downwards from h_centre
+            for k in range(10):
+                if self.s_h > 0 or self.parameter == "amplitude":
+                    lo, hi = full[0] + 1e-4 * d, full[1] - 1e-3 * 2**k * d
+                    edge = hi
+                else:   # maximum centre, energy: the family runs downwards from h_centre
                     lo, hi = full[0] + 1e-3 * 2**k * d, full[1] - 1e-4 * d
                     edge = lo
-                else:
-                    edge = hi
-                self.alpha_range = (lo, hi)
-                if self.period_error(edge)[0] <= 1e-12:
-                    break
-            return (lo, hi)
+                if self._estimates(np.array([edge]))[0] <= 1e-12:
+                    return (lo, hi)
+            raise MelnikovError(f"with steps={self.f.steps} RK8 steps per orbit the period error estimate "
+                                f"|T_N - T_2N|/T stays above 1e-12 (the accuracy the resonances are solved to) from "
+                                f"1e-3 to 0.5 of the family's width away from its end ({self.end.note}), down to "
+                                f"{self.parameter} = {edge:.6g}: raise steps= (now {self.f.steps}) or give "
+                                "alpha_range=(a1, a2)")
         a1, a2 = map(float, alpha_range)
         if not (full[0] < a1 < a2 < full[1]):
             raise MelnikovError(f"alpha_range {alpha_range} is not inside the closed level sets around the centre "
                                 f"{np.round(self.centre, 12).tolist()}: {self.parameter} must lie in the open interval "
                                 f"{full} ({self.end.note}); H has no centre family there")
+        self._check_resolved(np.array([a1, a2]), "alpha_range")
         return (a1, a2)
 
     def family_interval(self) -> tuple[float, float]:
@@ -445,14 +475,109 @@ class MelnikovAnalysis:
             return tuple(sorted((self.h_centre, self.end.alpha)))
         return (0.0, self.r_end)
 
+    def resolved_interval(self) -> tuple[float, float]:
+        """The part of :meth:`family_interval` where ``steps`` resolve the orbits: the queries
+        (:meth:`period`, :meth:`period_derivative`, :meth:`orbit`, :meth:`autonomous`, :meth:`green`)
+        accept alpha there and raise :class:`MelnikovError` outside.
+
+        Near a separatrix dt/dpsi is sharply peaked about the saddle, with a width that shrinks to 0.
+        Once an RK8 step is wider than the peak, T_N and T_2N are both wrong by orders of magnitude and
+        |T_N - T_2N|/T is no error bound (Duffing well, 800 steps: T(-1e-12) = 123483 against the exact
+        30.40, estimate 3). So the estimate is checked at the distances ``_DELTAS`` (10^(-k/4) of the
+        family's width, k = 1, 2, ...) from the centre side outwards, and the interval ends at the
+        last one before the first where it exceeds ``PERIOD_TOL`` = 1e-8 (Duffing well, 800 steps:
+        H <= -7.9e-5 of (-0.25, 0), where T is within 1.3e-9 of the exact period). Raise ``steps``
+        to come closer.
+        """
+        self._verify_to(0.0)
+        a_c, a_e = self._centre_end()
+        if self._checked == 0:
+            raise self._unresolved(np.array([]), "")
+        if self._checked == _DELTAS.size:
+            return self.family_interval()
+        limit = float(a_e + (a_c - a_e) * _DELTAS[self._checked - 1])
+        return tuple(sorted((a_c, limit)))
+
+    def _centre_end(self) -> tuple[float, float]:
+        """(alpha at the centre, alpha at the family's end)."""
+        lo, hi = self.family_interval()
+        c = self.h_centre if self.parameter == "energy" else 0.0
+        return (lo, hi) if c == lo else (hi, lo)
+
+    def _estimates(self, alpha: np.ndarray) -> np.ndarray:
+        """|T_N - T_2N| / T at each alpha; inf where it cannot be computed (outside the open family
+        interval, or an orbit that is not finite / not star-shaped)."""
+        lo, hi = self.family_interval()
+        inside = (alpha > lo) & (alpha < hi)
+        est = np.full(alpha.shape, np.inf)
+        if inside.any():
+            r = self.r_of_alpha(alpha[inside])
+            Y, Y2 = self._orbit_ends(r), self._orbit_ends(r, check=True)
+            ok = np.isfinite(Y[2]) & np.isfinite(Y2[2]) & (Y[6] > 0) & (Y2[6] > 0)
+            est[inside] = np.where(ok, np.abs(Y[2] - Y2[2]) / np.abs(Y2[2]), np.inf)
+        return est
+
+    def _verify_to(self, delta: float) -> None:
+        """Extend the checked part of ``_DELTAS`` (in chunks, from the centre side) until it reaches
+        ``delta`` or a point fails; records the first failure (alpha, estimate) in ``_failed``."""
+        a_c, a_e = self._centre_end()
+        while self._failed is None and self._checked < _DELTAS.size and \
+                (self._checked == 0 or _DELTAS[self._checked - 1] > delta):
+            d = _DELTAS[self._checked:self._checked + 8]
+            al = a_e + (a_c - a_e) * d
+            est = self._estimates(al)
+            bad = np.nonzero(~(est <= PERIOD_TOL))[0]
+            if bad.size:
+                self._checked += int(bad[0])
+                self._failed = (float(al[bad[0]]), float(est[bad[0]]))
+            else:
+                self._checked += d.size
+
+    def _check_resolved(self, alpha: np.ndarray, what: str = "alpha") -> None:
+        """MelnikovError unless every alpha (inside the family interval) is at least as far from the
+        family's end as a checked point of ``_DELTAS`` with every point before it resolved."""
+        if alpha.size == 0:
+            return
+        a_c, a_e = self._centre_end()
+        dist = np.abs(alpha - a_e) / abs(a_e - a_c)
+        self._verify_to(float(dist.min()))
+        ok = dist >= (_DELTAS[self._checked - 1] if self._checked else np.inf)
+        if self._checked < _DELTAS.size and not ok.all():
+            raise self._unresolved(alpha[~ok], what)
+
+    def _unresolved(self, alpha: np.ndarray, what: str) -> MelnikovError:
+        """The error for alpha beyond the resolved part of the family (after a failed check)."""
+        a_c, a_e = self._centre_end()
+        fa, fe = self._failed
+        if self._checked == 0:
+            return MelnikovError(f"steps={self.f.steps} RK8 steps per orbit do not resolve the family: the period error "
+                                 f"estimate |T_N - T_2N|/T is {fe:.2g} (> {PERIOD_TOL:g}) already at {self.parameter} = "
+                                 f"{fa:.6g}; raise steps=")
+        limit = float(a_e + (a_c - a_e) * _DELTAS[self._checked - 1])
+        return MelnikovError(f"{what} = {alpha[:3].tolist()} is too close to the end of the family ({self.end.note}) "
+                             f"for steps={self.f.steps} RK8 steps per orbit: the period error estimate |T_N - T_2N|/T "
+                             f"was checked to be <= {PERIOD_TOL:g} from the centre out to {self.parameter} = "
+                             f"{limit:.6g}, and is {fe:.2g} at {fa:.6g}. Near a separatrix dt/dpsi is sharply peaked; "
+                             "once a step is wider than the peak, T is wrong by orders of magnitude and the estimate "
+                             f"means nothing. Stay inside resolved_interval() = {tuple(sorted((a_c, limit)))}, or "
+                             "raise steps=")
+
+    def _alphas(self, alpha) -> np.ndarray:
+        """alpha as a 1-D float array (a number or a 1-D sequence)."""
+        a = np.atleast_1d(real_array(alpha, "alpha"))
+        if a.ndim != 1:
+            raise MelnikovError(f"alpha must be a number or a 1-D sequence of numbers, got shape {a.shape}")
+        return a
+
     def r_of_alpha(self, alpha) -> np.ndarray:
         """Where the orbit alpha crosses the section ray (distance from the centre).
 
         Raises MelnikovError for a non-finite alpha or one outside the open :meth:`family_interval`
         (no closed orbit of the family there: the root search on the ray stopped at its end and the
-        "period" of that point was meaningless, e.g. -2.4e8 above the Duffing well's separatrix).
+        "period" of that point was meaningless, e.g. -2.4e8 above the Duffing well's separatrix),
+        or for alpha that is not a number or a 1-D sequence.
         """
-        alpha = np.atleast_1d(real_array(alpha, "alpha"))
+        alpha = self._alphas(alpha)
         lo, hi = self.family_interval()
         bad = ~((alpha > lo) & (alpha < hi))     # the centre itself and the family's end excluded
         if bad.any():
@@ -463,6 +588,13 @@ class MelnikovAnalysis:
             return alpha.copy()
         return self._r_of_h(alpha, 0.0, self.r_end)
 
+    def _resolved_r(self, alpha) -> np.ndarray:
+        """:meth:`r_of_alpha` for a query that integrates the orbits: alpha must be resolved."""
+        alpha = self._alphas(alpha)
+        r = self.r_of_alpha(alpha)
+        self._check_resolved(alpha)
+        return r
+
     def alpha_of_r(self, r) -> tuple[np.ndarray, np.ndarray]:
         """alpha(r) and d alpha / dr."""
         r = np.atleast_1d(np.asarray(r, dtype=float))
@@ -471,12 +603,18 @@ class MelnikovAnalysis:
         H, g, _ = self._ham(self.centre[:, None] + self.e[:, None] * r[None, :])
         return H, self.e @ g
 
-    def _orbits(self, r: np.ndarray, check: bool = False) -> np.ndarray:
-        """Final states y(2 pi) (ny x n) of the orbits through centre + r e, in one compiled call."""
+    def _orbit_ends(self, r: np.ndarray, check: bool = False) -> np.ndarray:
+        """Final states y(2 pi) (ny x n) of the orbits through centre + r e, in one compiled call (unchecked)."""
         fn = self.f.orbit_check if check else self.f.orbit_end
         n = r.size
+        if n == 0:   # CasADi cannot map over zero orbits
+            return np.zeros((self.f.ny, 0))
         F = self._maps.setdefault((fn.name(), n), fn.map(n))
-        Y = np.array(F(r[None, :], self.centre, self.e, self.sigma, self.p, self.nu))
+        return np.array(F(r[None, :], self.centre, self.e, self.sigma, self.p, self.nu))
+
+    def _orbits(self, r: np.ndarray, check: bool = False) -> np.ndarray:
+        """Final states y(2 pi) (ny x n) of the orbits through centre + r e; MelnikovError for a bad orbit."""
+        Y = self._orbit_ends(r, check)
         if not np.all(np.isfinite(Y[:9])) or np.any(Y[6] <= 0):
             bad = r[~np.isfinite(Y[2]) | (Y[6] <= 0)]
             raise MelnikovError(f"orbits crossing the section at r = {bad[:3].tolist()} are not star-shaped about "
@@ -485,23 +623,38 @@ class MelnikovAnalysis:
         return Y
 
     def period(self, alpha) -> np.ndarray:
-        """T(alpha) (RK8, ``steps`` steps in the flow angle)."""
-        return self._orbits(self.r_of_alpha(alpha))[2]
+        """T(alpha) (RK8, ``steps`` steps in the flow angle), shape (len(alpha),).
+
+        alpha must lie in :meth:`resolved_interval` (MelnikovError otherwise: near a separatrix
+        the fixed steps do not resolve the orbit and T would be wrong by orders of magnitude).
+        """
+        return self._orbits(self._resolved_r(alpha))[2]
 
     def period_derivative(self, alpha) -> np.ndarray:
-        """T'(alpha) from the variational equations (dt(2 pi) for dx(0) = e), / (d alpha / dr)."""
-        r = self.r_of_alpha(alpha)
+        """T'(alpha) from the variational equations (dt(2 pi) for dx(0) = e), / (d alpha / dr).
+
+        alpha must lie in :meth:`resolved_interval`.
+        """
+        r = self._resolved_r(alpha)
         return self._orbits(r)[5] / self.alpha_of_r(r)[1]
 
     def period_error(self, alpha) -> np.ndarray:
-        """|T_N - T_2N| / T: the integration error estimate of :meth:`period`."""
+        """|T_N - T_2N| / T: the integration error estimate of :meth:`period`.
+
+        Computed for any alpha in :meth:`family_interval`, but an error estimate only inside
+        :meth:`resolved_interval`: beyond it both T_N and T_2N are unresolved and it stays O(1)
+        while T is off by orders of magnitude.
+        """
         r = self.r_of_alpha(alpha)
         a, b = self._orbits(r)[2], self._orbits(r, check=True)[2]
         return np.abs(a - b) / np.abs(b)
 
     def orbit(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
-        """(t, x) along the orbit alpha, at the ``steps + 1`` RK8 nodes of the flow angle."""
-        r = float(self.r_of_alpha(alpha)[0])
+        """(t, x) along the orbit alpha (one value, in :meth:`resolved_interval`), at the ``steps + 1``
+        RK8 nodes of the flow angle."""
+        if self._alphas(alpha).size != 1:
+            raise MelnikovError(f"orbit() takes one alpha, got {np.size(alpha)} values")
+        r = float(self._resolved_r(alpha)[0])
         Y = np.array(self.f.orbit_path(r, self.centre, self.e, self.sigma, self.p, self.nu))
         return Y[2], Y[0:2]
 
@@ -612,7 +765,7 @@ class MelnikovAnalysis:
         """M(alpha) = int_0^T grad H . g dt (g autonomous)."""
         if not self._autonomous:
             raise MelnikovError("g depends on theta: use subharmonic() for M^{m/l}(tau)")
-        return self._orbits(self.r_of_alpha(alpha))[9]
+        return self._orbits(self._resolved_r(alpha))[9]
 
     def green(self, alpha) -> tuple[np.ndarray, np.ndarray]:
         """(M(alpha), -sigma * double integral of div g over the region enclosed by the orbit).
@@ -621,7 +774,7 @@ class MelnikovAnalysis:
         counter-clockwise). The area integral is computed independently (Gauss–Legendre along
         rays from the centre), so agreement checks both. For periodic g it uses the mode j = 0.
         """
-        Y = self._orbits(self.r_of_alpha(alpha))
+        Y = self._orbits(self._resolved_r(alpha))
         return Y[9], -self.sigma * Y[8]
 
     def divergence_test(self, samples: int = 64) -> tuple[int | None, str]:

@@ -46,7 +46,7 @@ _L = ctypes.POINTER(ctypes.c_longlong)
 
 
 class RFDEError(DmechError, RuntimeError):
-    """The compiled loop failed (non-finite values)."""
+    """Non-finite values: in the compiled loop, or in the history where the solver evaluates it."""
 
 
 # -- collocation data ------------------------------------------------------------------------------
@@ -354,7 +354,8 @@ class RFDESolver:
         Parameters
         ----------
         history : derive.History
-            Value at 0 and L^p segment on [-r, 0).
+            Value at 0 and L^p segment on [-r, 0). Each smooth piece of the segment must be
+            finite on its closed interval (a bounded history).
         T : float
         h : float
             Step; must divide every delay, kernel width and history/forcing jump.
@@ -362,6 +363,12 @@ class RFDESolver:
             Values of every model parameter (keys Symbols or names).
         forced : bool
             False drops the forcing: x(t; phi, 0), the T(t) phi part of variation of constants.
+
+        Raises
+        ------
+        RFDEError
+            A history piece that is not finite at an end of its interval (e.g. 1/theta at 0),
+            a non-finite value0, or non-finite values in the loop.
 
         Notes
         -----
@@ -392,6 +399,12 @@ class RFDESolver:
                 "mesh": mesh, "segs": segs, "H": self.history_term(history, h, mesh["M"], values, segs),
                 "x0": np.ascontiguousarray(np.array(history.value0.subs(values).evalf(), dtype=float).reshape(-1)),
                 "md": np.array(mesh["mdel"] + [0], dtype=np.longlong)}
+        if not np.all(np.isfinite(prep["x0"])):
+            raise RFDEError(f"{self.model.name}: the history's value at 0, value0 = {list(history.value0)}, is "
+                            f"{prep['x0'].tolist()} at these parameters; it must be finite")
+        if not np.all(np.isfinite(prep["H"])):   # e.g. a distributed kernel times the history overflowing
+            raise RFDEError(f"{self.model.name}: the history's contribution to the first steps (t < r) is not finite "
+                            f"at the quadrature nodes used (h = {h}); check the history segment and the kernels")
         prep["Hc"] = np.ascontiguousarray(prep["H"].reshape(-1) if prep["H"].size else np.zeros(1))
         prep["addr"] = [prep[k].ctypes.data for k in ("md", "x0", "Hc", "p")]  # the arrays live in prep
         if key is not None:
@@ -418,8 +431,29 @@ class RFDESolver:
 
 
 def _history_functions(history: History, values: Mapping, r: sp.Expr, n: int) -> list:
-    """[(a, b, numpy function)] for the smooth pieces of the history's L^p part on [-r, 0)."""
-    return [(float(a), float(b), _vec_fn(e.subs(values), history.theta, n)) for a, b, e in history.pieces(r)]
+    """[(a, b, numpy function)] for the smooth pieces of the history's L^p part on [-r, 0).
+
+    Each piece must be finite on its closed interval [a, b], checked numerically at both ends
+    (RFDEError otherwise): the solver samples the history at interior nodes only, so an
+    unbounded piece such as 1/theta (not integrable) would give finite numbers that depend on h.
+    """
+    out = []
+    for a, b, e in history.pieces(r):
+        e = e.subs(values)
+        f = _vec_fn(e, history.theta, n)
+        ends = np.array([float(a), float(b)])
+        with np.errstate(all="ignore"):
+            v = f(ends)   # (2, n)
+        bad = np.argwhere(~np.isfinite(v))
+        if bad.size:
+            j, i = bad[0]
+            raise RFDEError(f"the history segment[{i}] = {e[i]} is {v[j, i]} at theta = {ends[j]:g}, an end of its "
+                            f"smooth piece [{ends[0]:g}, {ends[1]:g}) of [-r, 0). The segment must be real and finite "
+                            "on the closed interval of each piece: the solver samples it inside the pieces, where an "
+                            "unbounded segment such as 1/theta gives finite numbers that depend on h. Give a bounded "
+                            "real segment")
+        out.append((float(a), float(b), f))
+    return out
 
 
 def _history_values(functions: list, flat: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -487,13 +521,15 @@ class RFDESolution:
                                None, self.x0))
 
     def __call__(self, tt) -> np.ndarray:
-        """x at times tt (any shape; result shape tt.shape + (n,)): history for t < 0, phi(0) at 0."""
+        """x at times tt (any shape; result shape tt.shape + (n,)): history for t < 0, phi(0) at 0.
+
+        Raises ValueError for a time outside [-r, T] (or NaN).
+        """
         tt = real_array(tt, "t")
         flat = tt.reshape(-1)
         n = self.x.shape[1]
         out = np.zeros((flat.size, n))
-        if np.any(flat > self.T * (1 + 1e-12) + 1e-12):
-            raise ValueError(f"t = {flat.max()} is beyond the computed range [0, {self.T}]")
+        self._check_range(flat)
         neg = _history_values(self._hist, flat, out)
         pos = ~neg
         if pos.any():
@@ -504,6 +540,14 @@ class RFDESolution:
             C = self.coef[k]
             out[pos] = C[:, 0] + self.h * np.einsum("ml,mli->mi", beta, C[:, 1:])
         return out.reshape(tt.shape + (n,))
+
+    def _check_range(self, flat: np.ndarray) -> None:
+        """ValueError unless every time lies in [-r, T]: the history covers [-r, 0], the solution [0, T]."""
+        r = self.mesh["r"]
+        bad = flat[~((flat >= -r * (1 + 1e-12) - 1e-12) & (flat <= self.T * (1 + 1e-12) + 1e-12))]
+        if bad.size:
+            raise ValueError(f"t = {bad[0]} is outside [-r, T] = [{-r}, {self.T}]: the history is defined on "
+                             "[-r, 0] and the solution was computed on [0, T] (solve with a larger T for later times)")
 
     def segment(self, t: float, theta: np.ndarray) -> np.ndarray:
         """The history segment x_t(theta) = x(t + theta) at the given theta in [-r, 0)."""
@@ -526,6 +570,7 @@ class FundamentalMatrix:
 
     def __call__(self, tt) -> np.ndarray:
         tt = real_array(tt, "t")
+        self.columns[0]._check_range(tt.reshape(-1))   # X = 0 on [-r, 0) only; undefined before -r
         out = np.stack([c(np.maximum(tt, 0.0)) for c in self.columns], axis=-1)  # column i = X e_i
         return np.where((tt < 0)[..., None, None], 0.0, out)
 

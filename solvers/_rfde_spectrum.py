@@ -14,6 +14,7 @@ the zero solution is asymptotically stable iff every root has Re lambda < 0.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -25,6 +26,7 @@ from scipy.special import lambertw
 from derive._model import ModelError
 from derive._rfde import LinearRFDE, _split
 
+from ._params import real_array
 from ._progress import progress
 from ._rfde import _bind
 
@@ -36,13 +38,94 @@ __all__ = ["lambert_roots", "characteristic_roots", "Spectrum", "stability", "st
 def lambert_roots(a: float, b: float, r: float = 1.0, branches: Sequence[int] = range(-3, 4)) -> np.ndarray:
     """Roots of lambda = a + b e^{-lambda r} (x' = a x(t) + b x(t - r)) on the given W branches.
 
-    lambda_k = a + W_k(b r e^{-a r}) / r. For real a, b the principal branch k = 0 gives the
-    rightmost root; at b r e^{-a r} = -1/e the branches 0 and -1 meet in a double real root.
+    lambda_k = a + W_k(z) / r with z = b r e^{-a r}. For real a, b the principal branch k = 0
+    gives the rightmost root; at z = -1/e the branches 0 and -1 meet in a double real root.
+
+    Parameters
+    ----------
+    a, b : float
+        Real, finite coefficients.
+    r : float
+        The delay, positive and finite.
+    branches : sequence of int
+        Branch indices k (integers; integral floats such as 1.0 are accepted).
+
+    Returns
+    -------
+    ndarray (complex)
+        One root per branch, in the order of ``branches``. For b = 0 the equation is lambda = a:
+        its only root is a, the limit of branch 0 (W_0(0) = 0; the roots of the other branches
+        leave to Re lambda = -inf as b -> 0, they do not exist at b = 0). The result is then
+        ``[a]`` if 0 is among ``branches``, else empty.
+
+    Raises
+    ------
+    ValueError
+        Non-finite a, b or r; r <= 0; a branch index that is not an integer.
+    TypeError
+        Strings, booleans or complex values.
+
+    Notes
+    -----
+    When |a r| is so large that z would overflow or underflow (|log |z|| > 700), W_k is computed
+    from log z instead: the asymptotic series W = L1 - L2 + L2/L1 + ... (L1 = log z + 2 pi i k,
+    L2 = log L1; Corless et al. 1996, eq. 4.20) polished by Newton on w e^w / z = 1 written as
+    exp(w + log w - log z) = 1. For x' = -800 x + x(t - 1) the rightmost root is -6.676231,
+    as :func:`characteristic_roots` finds.
     """
+    a, b, r = (_real_number(v, nm) for v, nm in ((a, "a"), (b, "b"), (r, "the delay r")))
     if not r > 0:
         raise ValueError(f"the delay r must be positive, got {r!r}")
-    z = b * r * np.exp(-a * r)
-    return np.array([a + _lambertw(z, k) / r for k in branches])
+    ks = _branch_indices(branches)
+    if b == 0:   # lambda = a: one root, on branch 0
+        return np.array([complex(a)] if 0 in ks else [], dtype=complex)
+    logz = complex(math.log(abs(b)) + math.log(r) - a * r, math.pi if b < 0 else 0.0)
+    with np.errstate(over="ignore", under="ignore"):
+        z = float(b * r * np.exp(-a * r))
+    if abs(logz.real) <= _LOG_Z_MAX and math.isfinite(z) and abs(b * r) >= np.finfo(float).tiny:
+        return np.array([a + _lambertw(z, k) / r for k in ks], dtype=complex)
+    return np.array([a + _lambertw_log(logz, k) / r for k in ks], dtype=complex)   # z not representable
+
+
+_LOG_Z_MAX = 700.0   # |log z| beyond this, z = b r e^{-a r} over- or underflows (or is subnormal)
+
+
+def _real_number(value, what: str) -> float:
+    """``value`` as a finite float, or ValueError naming ``what``."""
+    v = real_array(value, what)
+    if v.ndim != 0 or not np.isfinite(v):
+        raise ValueError(f"{what} must be one finite real number, got {value!r}")
+    return float(v)
+
+
+def _branch_indices(branches) -> list[int]:
+    """Branch indices as ints; non-integers are refused (int() would truncate 0.9 to branch 0)."""
+    ks = list(branches) if np.iterable(branches) else None
+    k = None if ks is None else real_array(ks, "branches")
+    if k is None or k.ndim != 1:
+        raise ValueError(f"branches must be a sequence of integers (the indices k of W_k), got {branches!r}")
+    bad = k[~(np.isfinite(k) & (k == np.round(k)))]
+    if bad.size:
+        raise ValueError(f"branches must be integers (the index k of W_k), got {bad.tolist()} in {ks!r}")
+    return [int(x) for x in k]
+
+
+def _lambertw_log(logz: complex, k: int) -> complex:
+    """W_k(z) from log z, for |Re log z| > 700 (z itself over- or underflows)."""
+    if k == 0 and logz.real < 0:   # W_0(z) = z (1 - z + ...) = z to working precision, |z| < e^-700
+        return complex(-math.exp(logz.real) if logz.imag else math.exp(logz.real))
+    L1 = logz + 2j * math.pi * k
+    L2 = np.log(L1)
+    w = L1 - L2 + L2 / L1 + L2 * (L2 - 2) / (2 * L1**2)
+    for _ in range(8):   # Newton on exp(w + log w - log z) = 1 (no 2 pi i ambiguity; quadratic)
+        e = np.exp(w + np.log(w) - logz)
+        step = (e - 1) / (e * (1 + 1 / w))
+        w -= step
+        if abs(step) <= 1e-15 * abs(w):
+            break
+    if k == -1 and logz.imag != 0 and logz.real < -1:   # b < 0, z in (-1/e, 0): W_-1 is real
+        w = complex(w.real, 0.0)
+    return complex(w)
 
 
 def _lambertw(z: complex, k: int) -> complex:
