@@ -200,6 +200,10 @@ class GeneralRFDESolution:
         out = np.zeros((flat.size, n))
         if np.any(flat > self.t[-1] * (1 + 1e-12) + 1e-12):
             raise ValueError(f"t = {flat.max()} is beyond the computed range [0, {self.t[-1]}]")
+        if np.any(~(flat >= -self.r)):   # before the history (returned 0), or NaN
+            bad = flat[~(flat >= -self.r)][0]
+            raise ValueError(f"t = {bad} is outside [-r, T] = [{-self.r}, {self.t[-1]}]: the history is defined "
+                             "on [-r, 0] only")
         neg = _history_values(self.history_functions, flat, out)
         pos = ~neg
         if pos.any():

@@ -285,6 +285,8 @@ def test_incommensurate_delays_order_six_with_breaking_points():
         assert got[round(p, 12)] == o and np.isclose(sol.t, p, atol=1e-13).any()
     tt = np.linspace(0, 3, 601)
     assert np.abs(sol(tt) - exact(tt)).max() < 1e-8 and np.allclose(sol(np.array([-0.5])), np.exp(-0.5) / 2)
+    with pytest.raises(ValueError, match=r"outside \[-r, T\]"):   # before the history: it returned 0
+        sol(np.array([-1.5]))
     with pytest.raises(ModelError, match="min r_j / 2"):
         solvers.solve_rfde_general(m, hist, 3, 0.9)
     with pytest.raises(ModelError, match="distributed delays are not supported"):
