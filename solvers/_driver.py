@@ -56,6 +56,11 @@ def driver_template() -> str:
     return (Path(__file__).resolve().parent / "templates" / "run_driver.c").read_text()
 
 
+#: the suffixes of every <name>_<suffix> function the driver template names through DMECH_FN
+DRIVER_FUNCTIONS = ("run", "run_carry", "residual", "residual_work", "jacobian", "jacobian_work",
+                    "residual_jacobian", "residual_jacobian_work", "invariants", "invariants_work")
+
+
 def driver_source(name: str, sizes: dict[str, int], rtol: float = 4e-15, jacobian_columns=(),
                   keep_jacobian: bool = False, residual_jacobian: bool = False) -> str:
     """C source of ``<name>_run`` for equations with the given block sizes and relative
@@ -76,6 +81,7 @@ def driver_source(name: str, sizes: dict[str, int], rtol: float = 4e-15, jacobia
             "                           double* Z, double* R, double* INV, long long* NIT, double* TOL,\n"
             "                           double* E);\n"
             f"#define DMECH_NAME {name}\n"
+            + "".join(f"#define DMECH_FN_{f} {name}_{f}\n" for f in DRIVER_FUNCTIONS) +
             f"#define NX {sizes['x']}\n#define NZ {sizes['z']}\n#define NU {sizes['u']}\n"
             f"#define NINV {sizes['inv']}\n#define DMECH_RTOL {float(rtol)!r}\n"
             f"#define DMECH_KEEP_JAC {int(bool(keep_jacobian))}\n"

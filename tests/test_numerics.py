@@ -323,3 +323,22 @@ def test_split_run_equals_single_run(label, eqs, params, initial):
     for n in full.states:
         scale = max(1.0, np.abs(full.states[n]).max())
         assert np.abs(rest.states[n] - full.states[n][k:]).max() <= 1e-12 * scale, n
+
+
+@pytest.mark.parametrize("name", ["linux", "NULL"])
+def test_model_named_like_a_predefined_macro_compiles(name, tmp_path):
+    """The driver pasted the model's name through DMECH_CAT(DMECH_NAME, suffix), which expands a
+    name that is a macro itself (gcc predefines linux = 1; NULL is ((void*)0)): a CompileError.
+    Every <name>_<suffix> is now a #define of its own (solvers._driver.DRIVER_FUNCTIONS)."""
+    import re
+
+    from solvers._driver import DRIVER_FUNCTIONS, driver_template
+
+    used = set(re.findall(r"DMECH_FN\((\w+)\)", driver_template())) - {"suffix"}
+    assert used == set(DRIVER_FUNCTIONS)
+    ex = derive.models.pendulum()
+    m = derive.Model(ex.model.q, ex.model.v, lagrangian=ex.model.lagrangian, params=ex.model.params, name=name)
+    sim = solvers.compile(derive.euler_lagrange(m, "midpoint"), backend="c", directory=tmp_path)
+    ref = solvers.compile(derive.euler_lagrange(ex.model, "midpoint"), backend="vm")
+    run = dict(q0=[0.1], v0=[0.0], h=0.01, steps=50, params=ex.params)
+    np.testing.assert_allclose(sim.run(**run)["q"], ref.run(**run)["q"], atol=1e-13)

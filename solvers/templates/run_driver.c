@@ -82,9 +82,15 @@
 #pragma GCC optimize ("O3")   /* vectorise the small dense LU loops (the generated code needs no -O3) */
 #endif
 
+#ifdef DMECH_FN_run
+/* dmech defines DMECH_FN_<suffix> as <name>_<suffix> for every function used here: a model name
+   that is itself a macro (linux, unix, NULL) is then never expanded */
+#define DMECH_FN(suffix) DMECH_FN_##suffix
+#else
 #define DMECH_CAT_(a, b) a##_##b
 #define DMECH_CAT(a, b) DMECH_CAT_(a, b)
 #define DMECH_FN(suffix) DMECH_CAT(DMECH_NAME, suffix)
+#endif
 
 /* Failure codes, written as -code into NIT[k] of the failed step k (see <name>_run). */
 #define DMECH_NOT_CONVERGED 1    /* residual above tol after max_iter iterations */

@@ -7,6 +7,16 @@ long long double_pendulum_run_carry(long long n, const double* x0, const double*
                            double* Z, double* R, double* INV, long long* NIT, double* TOL,
                            double* E);
 #define DMECH_NAME double_pendulum
+#define DMECH_FN_run double_pendulum_run
+#define DMECH_FN_run_carry double_pendulum_run_carry
+#define DMECH_FN_residual double_pendulum_residual
+#define DMECH_FN_residual_work double_pendulum_residual_work
+#define DMECH_FN_jacobian double_pendulum_jacobian
+#define DMECH_FN_jacobian_work double_pendulum_jacobian_work
+#define DMECH_FN_residual_jacobian double_pendulum_residual_jacobian
+#define DMECH_FN_residual_jacobian_work double_pendulum_residual_jacobian_work
+#define DMECH_FN_invariants double_pendulum_invariants
+#define DMECH_FN_invariants_work double_pendulum_invariants_work
 #define NX 4
 #define NZ 2
 #define NU 0
@@ -98,9 +108,15 @@ long long double_pendulum_run_carry(long long n, const double* x0, const double*
 #pragma GCC optimize ("O3")   /* vectorise the small dense LU loops (the generated code needs no -O3) */
 #endif
 
+#ifdef DMECH_FN_run
+/* dmech defines DMECH_FN_<suffix> as <name>_<suffix> for every function used here: a model name
+   that is itself a macro (linux, unix, NULL) is then never expanded */
+#define DMECH_FN(suffix) DMECH_FN_##suffix
+#else
 #define DMECH_CAT_(a, b) a##_##b
 #define DMECH_CAT(a, b) DMECH_CAT_(a, b)
 #define DMECH_FN(suffix) DMECH_CAT(DMECH_NAME, suffix)
+#endif
 
 /* Failure codes, written as -code into NIT[k] of the failed step k (see <name>_run). */
 #define DMECH_NOT_CONVERGED 1    /* residual above tol after max_iter iterations */
