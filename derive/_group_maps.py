@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 
 import sympy as sp
 
-from ._errors import no_strings
+from ._errors import name_problem, no_strings
 from ._groups import MatrixGroup, _mat, _se_basis, _so3_basis
 from ._model import ModelError
 
@@ -532,8 +532,8 @@ def group_map(G: MatrixGroup, tau, xi: Sequence[sp.Symbol] | None = None, *, nam
     """
     import mpmath
     what = f"group_map({G.name}, {name!r})"
-    if not str(name).isidentifier():
-        raise ModelError(what, [f"name {name!r} must be an identifier (it names generated functions)"])
+    if problem := name_problem(name):   # it names generated functions: the model-name rule
+        raise ModelError(what, [problem])
     gen = _xi_symbols(G)
     if callable(tau) and not isinstance(tau, sp.MatrixBase):
         T = _mat(tau(sp.Matrix(gen)), "tau(xi) returned by the callable")

@@ -105,6 +105,13 @@ def test_names_casadi_refuses_are_refused_by_every_model(name):
     for model in others:   # ReducedModel, PlanarHamiltonian, LinearRFDE
         with pytest.raises(ModelError, match="must start with an ASCII letter"):
             dataclasses.replace(model, name=name)
+    # a group map's name names its generated functions too (it had isidentifier() only)
+    from derive._groups import SO2
+
+    w = sp.Symbol("w")
+    rotation = sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]])
+    with pytest.raises(ModelError, match="must start with an ASCII letter"):
+        derive.group_map(SO2(), rotation, [w], name=name)
 
 
 def test_name_rule_agrees_with_casadi():
