@@ -456,7 +456,9 @@ def characteristic_roots(model: LinearRFDE, params: Mapping | None = None, *, N:
     """
     F = CharacteristicFunction(model, params, quad)
     ev = np.linalg.eigvals(F.generator_matrix(N))
-    ev = ev[np.argsort(-ev.real)][: max(2 * count, count + 2)]  # a margin for spurious far-left ones
+    # a margin: spurious far-left ones, and a vertical chain of roots (A0 = -800, delay 1: Re -6.6762
+    # ... -6.68 up to Im 69), whose discretised high-frequency members can rank before the rightmost
+    ev = ev[np.argsort(-ev.real)][: max(2 * count, count + 2, 20)]
     cand: list[complex] = []
     for lam0 in ev:
         lam, ok = F.refine(lam0)

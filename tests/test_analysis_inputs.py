@@ -157,3 +157,17 @@ def test_dense_output_refuses_times_before_the_history():
     assert X([-0.5])[0, 0, 0] == 0.0
     with pytest.raises(ValueError, match="outside"):
         X([-3.0])
+
+
+@pytest.mark.parametrize("count", [1, 2, 3])
+def test_characteristic_roots_rightmost_on_a_vertical_chain(count):
+    """x' = -800 x + x(t - 1): its roots lie on a nearly vertical chain (Re -6.6762 at Im 0 ...
+    -6.68 at Im 69). With count <= 3 the few candidates taken from the discretisation were
+    high-frequency ones and the rightmost root -6.67623 was missed (count=1 gave -6.68 +- 69j).
+    The rightmost roots are the Lambert-W branches 0, -1, 1."""
+    m = derive.LinearRFDE(A0=[[-800]], delays=[(1, [[1]])], name="stiff_chain")
+    got = solvers.characteristic_roots(m, count=count).roots
+    want = solvers.lambert_roots(-800.0, 1.0, 1.0, [0, -1, 1])   # the real root, then the pair
+    assert len(got) == count
+    assert abs(got[0] - want[0]) < 1e-9                        # the rightmost: the real root
+    assert all(min(abs(z - w) for w in want) < 1e-9 for z in got)
