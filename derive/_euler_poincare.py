@@ -33,7 +33,7 @@ import sympy as sp
 from ._equations import Blocks, DiscreteEquations, NamedFunction
 from ._group_maps import GroupMap
 from ._groups import ORIENTATION_CHECK, MatrixGroup, Representation
-from ._model import ModelError, _velocity_hessian_singular
+from ._model import ModelError, _narrowing_problem, _velocity_hessian_singular
 from ._time import no_time_hint
 from ._rules import Rule, get_rule
 from ._errors import name_problem, no_strings
@@ -160,6 +160,12 @@ class ReducedModel:
             raise ModelError(f"ReducedModel {self.name!r}", [f"group must be a MatrixGroup, got {type(G).__name__}"])
         if problem := name_problem(self.name):
             problems.append(problem)
+        shape_syms = [*self.shape.eta, *self.shape.nu] if isinstance(self.shape, Shape) else []
+        advected_syms = [x for a in self.advected if isinstance(a, Advected) for x in a.symbols]
+        for syms, what in ((self.xi, "algebra velocities xi"), (self.inputs, "inputs"),
+                           (advected_syms, "advected quantities"), (shape_syms, "shape variables")):
+            if problem := _narrowing_problem(syms, what, None):   # they range over R: see Model
+                problems.append(problem)
         if len(self.xi) != G.dim:
             problems.append(f"{len(self.xi)} algebra symbols xi given but {G.name} has dimension {G.dim}; "
                             f"give one per basis element")

@@ -286,6 +286,8 @@ def _check_time(time, problems: list[str]) -> set:
         problems.append(f"time must be a plain sympy Symbol (e.g. t = sp.Symbol('t', real=True)), "
                         f"got {type(time).__name__} {time!r}")
         return set()
+    if problem := _narrowing_problem([time], "the time", None):   # runs may start at any t0
+        problems.append(problem)
     return {time}
 
 

@@ -166,3 +166,26 @@ def test_constraints_free_of_q_or_v_are_refused_with_the_reason():
     assert "not linear and homogeneous" not in str(e.value)
     with pytest.raises(ModelError, match=r"nonholonomic\[0\] = x - 1 does not depend on the velocities.*holonomic="):
         _model(L, (m, g), q=q, v=v, nonholonomic=[q[0] - 1])
+
+
+def test_time_and_reduced_model_variables_must_be_plain_real():
+    """As for coordinates: the time symbol, a reduced model's algebra velocities xi, inputs,
+    advected quantities and shape variables range over R; a sign assumption let sympy simplify
+    with it (a time declared positive while a run may start at t0 < 0)."""
+    ex = derive.models.free_rigid_body()
+    m = ex.model
+    xi = tuple(sp.Symbol(str(s), positive=True) for s in m.xi)
+    with pytest.raises(ModelError, match=r"algebra velocities xi must be declared real.*omega1 \(positive=True\)"):
+        dataclasses.replace(m, xi=xi, lagrangian=m.lagrangian.xreplace(dict(zip(m.xi, xi))))
+    top = derive.models.heavy_top().model
+    adv = top.advected[0]
+    pos = tuple(sp.Symbol(str(s), positive=True) for s in adv.symbols)
+    swap = dict(zip(adv.symbols, pos))
+    with pytest.raises(ModelError, match="advected quantities must be declared real"):
+        dataclasses.replace(top, lagrangian=top.lagrangian.xreplace(swap),
+                            advected=(dataclasses.replace(adv, symbols=pos),))
+    drv = derive.models.driven_pendulum().model
+    t = sp.Symbol("t", positive=True)
+    with pytest.raises(ModelError, match=r"the time must be declared real.*t \(positive=True\)"):
+        derive.Model(drv.q, drv.v, lagrangian=drv.lagrangian, params=drv.params,
+                     forces=[f.xreplace({drv.time: t}) for f in drv.forces], time=t, name="driven_t")
