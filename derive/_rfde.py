@@ -712,6 +712,8 @@ class NonlinearRFDE:
         extra = set().union(*[e.free_symbols for e in rhs]) - set(allsyms) if rhs else set()
         if extra:
             problems.append(f"rhs uses undeclared symbols {sorted(map(str, extra))}; add them to params=")
+        if problem := name_problem(self.name):   # its linearisations are LinearRFDEs of this name
+            problems.append(problem)
         if problems:
             raise ModelError(f"NonlinearRFDE {self.name!r}", problems)
         set_("x", x)

@@ -101,8 +101,8 @@ def test_names_casadi_refuses_are_refused_by_every_model(name):
     with pytest.raises(ModelError, match=rule):
         dataclasses.replace(ex.model, name=name)
     others = [derive.models.free_rigid_body().model, derive.models.duffing_well().model,
-              derive.models.negative_feedback().model]
-    for model in others:   # ReducedModel, PlanarHamiltonian, LinearRFDE
+              derive.models.negative_feedback().model, derive.models.hutchinson().model]
+    for model in others:   # ReducedModel, PlanarHamiltonian, LinearRFDE, NonlinearRFDE
         with pytest.raises(ModelError, match="must start with an ASCII letter"):
             dataclasses.replace(model, name=name)
     # a group map's name names its generated functions too (it had isidentifier() only)
