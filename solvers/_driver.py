@@ -57,7 +57,7 @@ def driver_template() -> str:
 
 
 #: the suffixes of every <name>_<suffix> function the driver template names through DMECH_FN
-DRIVER_FUNCTIONS = ("run", "run_carry", "residual", "residual_work", "jacobian", "jacobian_work",
+DRIVER_FUNCTIONS = ("run", "run_carry", "run_every", "residual", "residual_work", "jacobian", "jacobian_work",
                     "residual_jacobian", "residual_jacobian_work", "invariants", "invariants_work")
 
 
@@ -80,6 +80,10 @@ def driver_source(name: str, sizes: dict[str, int], rtol: float = 4e-15, jacobia
             "                           const double* P, double h, double tol, long long max_iter, double* X,\n"
             "                           double* Z, double* R, double* INV, long long* NIT, double* TOL,\n"
             "                           double* E);\n"
+            f"long long {name}_run_every(long long n, long long every, long long first, const double* x0,\n"
+            "                           const double* zg0, const double* U, const double* P, double h, double tol,\n"
+            "                           long long max_iter, double* X, double* Z, double* R, double* INV,\n"
+            "                           long long* NIT, double* TOL, double* E);\n"
             f"#define DMECH_NAME {name}\n"
             + "".join(f"#define DMECH_FN_{f} {name}_{f}\n" for f in DRIVER_FUNCTIONS) +
             f"#define NX {sizes['x']}\n#define NZ {sizes['z']}\n#define NU {sizes['u']}\n"

@@ -174,7 +174,10 @@ def export_c(eqs: DiscreteEquations, directory: str | Path, *, tol: float = 1e-1
              + f"/* the same, continuing a run: E ({N}_CARRY doubles, zero before the first call) carries what one\n"
              + "   step hands the next (the Newton predictor's correction, kept Newton factors), so a run\n"
              + "   continued in calls from the last state and guess is bit-identical to one call */\n"
-             + _run_prototype(name, driver, "run_carry") + "\n\n"
+             + _run_prototype(name, driver, "run_carry") + "\n"
+             + "/* the same, evaluating the invariants only at steps first, first + every, ... (a run that\n"
+             + "   keeps every every-th step need not evaluate the others) */\n"
+             + _run_prototype(name, driver, "run_every") + "\n\n"
              + "\n".join(p for p, _ in wrappers)
              + "\n#ifdef __cplusplus\n}\n#endif\n#endif\n")
     api_c = f"/* Plain wrappers of the generated functions (written by dmech). */\n#include <stdlib.h>\n" \

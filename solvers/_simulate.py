@@ -390,14 +390,22 @@ class Simulator:
             name = e.name
             args = [ctypes.c_longlong, _VOID, _VOID, _VOID, _VOID, ctypes.c_double, ctypes.c_double,
                     ctypes.c_longlong, _VOID, _VOID, _VOID, _VOID, _VOID, _VOID]
-            try:   # chunks carry what one step hands the next (solvers/templates/run_driver.c)
+            # self._run_c(n, every, first, x0, ...): chunks carry what one step hands the next, and a
+            # run keeping every k-th step evaluates the invariants at those steps only
+            # (solvers/templates/run_driver.c); libraries built before these entry points: fallbacks
+            if hasattr(lib.cdll, f"{name}_run_every"):
+                fn = getattr(lib.cdll, f"{name}_run_every")
+                fn.restype, fn.argtypes = ctypes.c_longlong, [args[0], ctypes.c_longlong, ctypes.c_longlong,
+                                                              *args[1:], _VOID]
+                self._run_c = fn
+            elif hasattr(lib.cdll, f"{name}_run_carry"):
                 fn = getattr(lib.cdll, f"{name}_run_carry")
                 fn.restype, fn.argtypes = ctypes.c_longlong, [*args, _VOID]
-                self._run_c = fn
-            except AttributeError:   # a library built before the entry point existed: no carry
+                self._run_c = lambda n, every, first, *a, _run=fn: _run(n, *a)
+            else:
                 fn = getattr(lib.cdll, f"{name}_run")
                 fn.restype, fn.argtypes = ctypes.c_longlong, args
-                self._run_c = lambda *a, _run=fn: _run(*a[:-1])
+                self._run_c = lambda n, every, first, *a, _run=fn: _run(n, *a[:-1])
             self._init_c = _CFunction(lib.cdll, f"{name}_init")
             try:   # one whole run from initial data in C (solvers/_batch_driver.py)
                 packed = getattr(lib.cdll, f"{name}_simulate_packed")
@@ -917,8 +925,8 @@ class Simulator:
                 ptrs = (a + _F8 * offs[0], a + _F8 * offs[1], a + _F8 * offs[2], a + _F8 * offs[4],
                         a + _F8 * offs[5], a + _F8 * offs[3])
             t0 = time.perf_counter()
-            rc = self._run_c(c, cur_a, zg_a, ua + _F8 * g * nu, pa, h, self.tol, self.functions.max_iter, *ptrs,
-                             carry.ctypes.data)
+            rc = self._run_c(c, k, (-g) % k, cur_a, zg_a, ua + _F8 * g * nu, pa, h, self.tol,
+                             self.functions.max_iter, *ptrs, carry.ctypes.data)
             elapsed = time.perf_counter() - t0
             if rc == -2:
                 raise MemoryError(f"{self.eqs.name}: the compiled driver could not allocate its work arrays")

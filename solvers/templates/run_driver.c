@@ -268,11 +268,27 @@ static double dmech_measure(const double* r, const double* w) {
    Jacobian (without it, so does a step after one whose first guess already met tol: its one
    correction needs no new Jacobian), and refactorises when they contract the residual less than 1/DMECH_KEEP_RATE =
    100-fold per iteration (10-fold for factors of the step itself), the simplified Newton
-   method of implicit Runge-Kutta codes. */
+   method of implicit Runge-Kutta codes.
+
+   <name>_run_every is <name>_run_carry evaluating the invariants only at the steps k = first,
+   first + every, ... (INV rows of the other steps are left as they are): a run that keeps every
+   every-th step skips the rest (for a double pendulum they are about half of a step). */
+long long DMECH_FN(run_every)(long long n, long long every, long long first, const double* x0,
+                              const double* zg0, const double* U, const double* P, double h, double tol,
+                              long long max_iter, double* X, double* Z, double* R, double* INV,
+                              long long* NIT, double* TOL, double* E);
+
 long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, const double* U,
                               const double* P, double h, double tol, long long max_iter, double* X,
                               double* Z, double* R, double* INV, long long* NIT, double* TOL,
                               double* E) {
+  return DMECH_FN(run_every)(n, 1, 0, x0, zg0, U, P, h, tol, max_iter, X, Z, R, INV, NIT, TOL, E);
+}
+
+long long DMECH_FN(run_every)(long long n, long long every, long long first, const double* x0,
+                              const double* zg0, const double* U, const double* P, double h, double tol,
+                              long long max_iter, double* X, double* Z, double* R, double* INV,
+                              long long* NIT, double* TOL, double* E) {
   dmech_work wk;
   long long k, it, fail = -1;
   int i, j, code = 0;
@@ -454,10 +470,12 @@ long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, 
     TOL[k] = thr;
     NIT[k] = nit;
     if (!code) {
-      wk.res[0] = INV + k * NINV;
-      if (DMECH_FN(invariants)(wk.arg, wk.res, wk.iw, wk.w, 0)) code = DMECH_EVAL_ERROR;
-      else if (!dmech_all_finite(xn, NX) || !dmech_all_finite(INV + k * NINV, NINV))
-        code = DMECH_NONFINITE_STATE;
+      if (k >= first && (every <= 1 || (k - first) % every == 0)) {
+        wk.res[0] = INV + k * NINV;
+        if (DMECH_FN(invariants)(wk.arg, wk.res, wk.iw, wk.w, 0)) code = DMECH_EVAL_ERROR;
+        else if (!dmech_all_finite(INV + k * NINV, NINV)) code = DMECH_NONFINITE_STATE;
+      }
+      if (!code && !dmech_all_finite(xn, NX)) code = DMECH_NONFINITE_STATE;
     }
     if (code) { NIT[k] = -code; fail = k; break; }
   }

@@ -23,6 +23,9 @@ long long double_pendulum_run(long long n, const double* x0, const double* zg0, 
    step hands the next (the Newton predictor's correction, kept Newton factors), so a run
    continued in calls from the last state and guess is bit-identical to one call */
 long long double_pendulum_run_carry(long long n, const double* x0, const double* zg0, const double* U, const double* P, double h, double tol, long long max_iter, double* X, double* Z, double* R, double* INV, long long* NIT, double* TOL, double* E);
+/* the same, evaluating the invariants only at steps first, first + every, ... (a run that
+   keeps every every-th step need not evaluate the others) */
+long long double_pendulum_run_every(long long n, long long every, long long first, const double* x0, const double* zg0, const double* U, const double* P, double h, double tol, long long max_iter, double* X, double* Z, double* R, double* INV, long long* NIT, double* TOL, double* E);
 
 /* z[2], x[4], u[0], p[5], h[1] -> r[2], x_next[4], zg_next[2] (dense, column-major); 0 on success */
 int double_pendulum_residual_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* r, casadi_real* x_next, casadi_real* zg_next);
