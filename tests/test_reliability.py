@@ -361,6 +361,20 @@ def test_store_every_keeps_every_kth_step_exactly(tiny_c):
     np.testing.assert_allclose(vm["q"], thin["q"], atol=1e-9)
 
 
+def test_store_every_invariants_across_chunks_that_do_not_align(tiny_c, monkeypatch):
+    """The driver evaluates the invariants at the kept steps only (<name>_run_every, phase
+    (-g) % k at a chunk starting at step g): chunks of 7 steps against k = 10 keep them exact."""
+    import solvers._simulate as S
+
+    args = dict(q0=[1.0], v0=[0.0], h=0.01, steps=700, params={"c": 1.0})
+    full = tiny_c.run(**args)
+    monkeypatch.setattr(S, "_FIRST_CHUNK", 7)
+    monkeypatch.setattr(S, "_CHUNK_SECONDS", 0.0)      # every chunk as short as allowed (64 steps)
+    thin = tiny_c.run(**args, store_every=10)
+    np.testing.assert_array_equal(thin["q"], full["q"][::10])
+    np.testing.assert_array_equal(thin.invariants["energy"], full.invariants["energy"][::10])
+
+
 def test_a_run_that_cannot_fit_says_what_it_needs(tiny_c):
     with pytest.raises(MemoryError, match=r"needs [\d.]+ GiB .*store_every=") as e:
         tiny_c.run(q0=[1.0], v0=[0.0], h=0.01, steps=10**12, params={"c": 1.0})
