@@ -140,3 +140,36 @@ def test_default_ipopt_options_exported_and_not_shared(cart):
     assert solvers.DEFAULT_IPOPT_OPTIONS["tol"] == 1e-10
     ocp = problem(eqs, N=5, ipopt_options={"tol": 1e-6})
     assert ocp.ipopt_options["tol"] == 1e-6 and solvers.DEFAULT_IPOPT_OPTIONS["tol"] == 1e-10
+
+
+_THREADS_SCRIPT = r"""
+import sys, threading
+sys.path.insert(0, {root!r})
+import numpy as np, derive, solvers
+ex = derive.models.cart_pole(); eqs = derive.euler_lagrange(ex.model, "midpoint"); (u,) = eqs.inputs["u"]
+pb = solvers.TrajectoryProblem(eqs, N=20, T=2.0, running_cost=u**2, initial={{"q": [0, 0], "v": [0, 0]}},
+                               final={{"q": [1, np.pi], "v": [0, 0]}}, bounds={{u: (-20, 20)}})
+m2 = next(s for s in ex.params if str(s) == "m2")
+values = (0.2, 0.3, 0.4, 0.5)
+want = {{v: pb.solve({{**ex.params, m2: v}}).cost for v in values}}
+got = {{}}
+def one(v):
+    got[v] = pb.solve({{**ex.params, m2: v}}).cost
+threads = [threading.Thread(target=one, args=(v,)) for v in values]
+[t.start() for t in threads]; [t.join() for t in threads]
+assert got == want, (got, want)
+print("ok")
+"""
+
+
+def test_one_problem_solved_from_several_threads():
+    """Two threads solving one TrajectoryProblem crashed the interpreter (SIGSEGV in the shared
+    nlpsol instance); the NLP's Ipopt calls now run one at a time, with the sequential results.
+    (In a subprocess: on the old code the crash would take pytest with it.)"""
+    import subprocess
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    out = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT.format(root=root)], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", (out.returncode, out.stderr[-2000:])

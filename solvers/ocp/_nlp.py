@@ -7,6 +7,7 @@ number of rows per step, so a violation is reported as "dynamics residual, row 0
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 from typing import Mapping
@@ -187,6 +188,9 @@ class NLP:
         self._nlp = {"x": w, "p": p, "f": f, "g": g_scaled}
         self.library = None
         self._solvers: dict[tuple, ca.Function] = {}
+        # one Ipopt call at a time per NLP: CasADi's nlpsol instance is not re-entrant (two threads
+        # solving one problem crashed the interpreter); one problem per thread runs in parallel
+        self._lock = threading.Lock()
         if codegen:
             base = self._solver({})
             fs = [ca.Function("nlp", [w, p], [f, g_scaled], ["x", "p"], ["f", "g"])]
@@ -224,16 +228,17 @@ class NLP:
     def solve(self, w0, lbx, ubx, p, *, options: Mapping | None = None,
               lam_g0: np.ndarray | None = None, lam_x0: np.ndarray | None = None) -> SolveResult:
         """One Ipopt solve from ``w0``; ``options`` are Ipopt options for this solve only."""
-        solver = self._solver(dict(options or {}))
         args = dict(x0=w0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg, p=p)
         if lam_g0 is not None:
             args["lam_g0"] = lam_g0
         if lam_x0 is not None:
             args["lam_x0"] = lam_x0
-        t0 = time.perf_counter()
-        res = solver(**args)
-        solve_time = time.perf_counter() - t0
-        stats = dict(solver.stats())
+        with self._lock:
+            solver = self._solver(dict(options or {}))
+            t0 = time.perf_counter()
+            res = solver(**args)
+            solve_time = time.perf_counter() - t0
+            stats = dict(solver.stats())
         w = np.asarray(res["x"]).reshape(-1)
         vmax, where = self.violation(w, p, lbx, ubx)
         return SolveResult(w=w, cost=float(res["f"]), lam_g=np.asarray(res["lam_g"]).reshape(-1),
