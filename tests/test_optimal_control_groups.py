@@ -83,3 +83,32 @@ def test_large_reorientation_reaches_the_target_not_a_half_turn_from_it():
                                     bounds={t: (-1, 1) for t in tau}).solve(ex.params)
     assert sol.success
     assert np.abs(sol["g"][-1].reshape(3, 3) - target).max() <= 1e-8
+
+
+def test_boundary_group_elements_must_be_in_the_group():
+    """A final g off SO(3) (a reflection, 2 R, R + 0.2) or an initial one (2 I) was accepted: the
+    final element is imposed only tangentially, so it was projected silently (a reflection target
+    'succeeded' at cost 0 ending at the identity). Refused like Simulator.run's initial data, at
+    construction's first solve and for solve(initial=, final=)."""
+    import pytest
+
+    ex = satellite()
+    eqs = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), rule="trapezoid")
+    tau = eqs.inputs["u"]
+    rest = {"omega": [0, 0, 0]}
+
+    def problem(g0, gN):
+        return solvers.TrajectoryProblem(eqs, N=8, T=5.0, running_cost=sum(t**2 for t in tau),
+                                         initial={"g": g0.ravel()} | rest, final={"g": gN.ravel()} | rest)
+
+    cases = [(np.eye(3), np.diag([1.0, 1.0, -1.0]), r"final condition violates the orientation"),
+             (np.eye(3), 2 * R_TARGET, "final condition violates the group constraint"),
+             (np.eye(3), R_TARGET + 0.2, "final condition violates the group constraint"),
+             (2 * np.eye(3), R_TARGET, "initial condition violates the group constraint")]
+    for g0, gN, match in cases:
+        with pytest.raises(ValueError, match=match):
+            problem(g0, gN).solve(ex.params)
+    ok = problem(np.eye(3), R_TARGET)
+    with pytest.raises(ValueError, match="final condition violates the group constraint"):
+        ok.solve(ex.params, final={"g": (2 * R_TARGET).ravel()} | rest)
+    assert ok.solve(ex.params).success

@@ -291,6 +291,26 @@ class TrajectoryProblem:
         dN = self._set_clock(X, d0, dN, h)
         return {"X": X, "Z": Z, "U": U, "D0": d0, "DN": dN, "h": h, "same": same}
 
+    def _check_on_constraint_set(self, data: np.ndarray, which: str, p: np.ndarray) -> None:
+        """Refuse boundary data off the constraint set of the data (a group element with R^T R != I
+        or det R = -1, configurations off a holonomic constraint, ...), as Simulator.run refuses
+        such initial data. Rows that read a free entry (NaN) cannot be checked. A group element is
+        imposed only tangentially at the final time: off the group it was projected silently."""
+        if not self.f.consistency_sizes:
+            return
+        cons = np.asarray(self.f.init(data, p, self.spec.h_guess)[2], dtype=float).reshape(-1)
+        i = 0
+        for name, size in self.f.consistency_sizes.items():
+            val = cons[i:i + size]
+            i += size
+            known = val[np.isfinite(val)]
+            if known.size and not np.all(np.abs(known) <= 1e-9):
+                raise ValueError(
+                    f"{self.name}: the {which} condition violates the {name} (residual up to "
+                    f"{np.max(np.abs(known)):.2e} > 1e-9); give {which} data on the constraint set (a group "
+                    "element must be in the group: R^T R = I and det R = +1), as Simulator.run requires "
+                    "of initial data")
+
     def _set_clock(self, X, d0, dN, h) -> np.ndarray:
         """For a model with explicit time: the clock (t_0, k) at every node of the guess ``X`` (in
         place), and the final data with t_N = t_0 + N h."""
@@ -375,6 +395,8 @@ class TrajectoryProblem:
         init = self.spec.initial if initial is None else boundary(self.eqs, initial, "initial")
         fin = self.spec.final if final is None else boundary(self.eqs, final, "final")
         p = self._param_vector(params)
+        for data, which in ((init, "initial"), (fin, "final")):
+            self._check_on_constraint_set(data, which, p)
         G = self._initial_guess(p, init, fin, params, guess, u, guess_tol, simulator)
         nlp = self.nlp
         values = {"X": G["X"], "Z": G["Z"], "U": G["U"], "D0": G["D0"][:, None], "DN": G["DN"][:, None],
