@@ -83,7 +83,8 @@ class LQRTracker:
         return _flat(self.reference.inputs, k) - self.K[k] @ (np.asarray(x, float) - _flat(self.reference.states, k))
 
     def simulate(self, sim: Simulator, *, state0: Mapping | None = None,
-                 u_bounds: Sequence | None = None, feedback: bool = True, **initial) -> Trajectory:
+                 u_bounds: Sequence | None = None, feedback: bool = True, check_initial: bool = True,
+                 **initial) -> Trajectory:
         """Closed-loop simulation with ``sim`` from a (perturbed) initial condition.
 
         Parameters
@@ -96,6 +97,9 @@ class LQRTracker:
             Saturate the inputs (arrays of size nu or scalars).
         feedback : bool
             False applies the reference inputs open loop (for comparison).
+        check_initial : bool
+            Check the initial data against the constraints (a group element in the group, velocities
+            on a nonholonomic constraint), as :meth:`Simulator.run` does; False starts from them anyway.
 
         Returns
         -------
@@ -105,7 +109,7 @@ class LQRTracker:
         ref, N, h = self.reference, self.steps, self.reference.h
         p = sim.param_vector(self.params)
         # a non-autonomous system starts its clock where the reference does
-        x, _ = sim.initial_state(p, h, state0=state0, check_initial=False, t0=ref.t[0], **initial)
+        x, _ = sim.initial_state(p, h, state0=state0, check_initial=check_initial, t0=ref.t[0], **initial)
         lo, hi = (-np.inf, np.inf) if u_bounds is None else u_bounds
         X = np.empty((N + 1, x.size))
         Z = np.empty((N, eqs.unknowns.size))
@@ -173,9 +177,17 @@ def tracking_lqr(sim: Simulator, reference, Q, R, Qf=None, params: Mapping | Non
     nx, nu, N = eqs.state.size, eqs.inputs.size, ref.steps
     if nu == 0:
         raise ValueError(f"{eqs.name} has no inputs: there is nothing to feed back")
+    if getattr(ref, "store_every", 1) != 1:   # its rows are k h_stored apart, its h is the step's
+        raise ValueError(f"the reference keeps one step in {ref.store_every} (store_every={ref.store_every}); "
+                         "the LQR linearises every step: run the reference with store_every=1")
     if list(ref.states) != list(eqs.state.names) or list(ref.inputs) != list(eqs.inputs.names):
         raise ValueError(f"the reference's blocks (states {list(ref.states)}, inputs {list(ref.inputs)}) do not "
                          f"match the simulator's (states {list(eqs.state.names)}, inputs {list(eqs.inputs.names)})")
+    sizes = {n: np.shape(a)[-1] for n, a in ref.inputs.items()}
+    if sizes != dict(eqs.inputs.sizes):
+        raise ValueError(f"the reference's inputs have sizes {sizes}, the simulator's {dict(eqs.inputs.sizes)}: "
+                         "a Galerkin DMOC solution holds its inputs at every quadrature node; track it with a "
+                         "simulator of its own equations, solvers.compile(GalerkinDMOC(model, rule).equations)")
     Q, R = _weight(Q, nx, "Q"), _weight(R, nu, "R")
     Qf = Q if Qf is None else _weight(Qf, nx, "Qf")
     if np.any(np.linalg.eigvalsh(R) <= 0):

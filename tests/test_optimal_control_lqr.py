@@ -95,3 +95,34 @@ def test_lqr_bad_weights(setup):
         solvers.tracking_lqr(sim, sol, Q=np.ones(4), R=[0.0])
     with pytest.raises(TypeError, match="R must be numbers, got strings"):   # "0.1" was read as 0.1
         solvers.tracking_lqr(sim, sol, Q=np.ones(4), R=["0.1"])
+
+
+def test_reference_and_initial_data_are_checked(setup):
+    """Audit 3: a reference kept with store_every=2 gave a bare IndexError; a Galerkin solution with
+    an ordinary simulator 'u has 2 entries'; LQRTracker.simulate started from data off the group
+    (check_initial=False was hard-coded) and ran a trajectory off SO(3)."""
+    ex, eqs, sol, sim = setup
+    thin = sim.run(q0=[0, 0.1], v0=[0, 0], h=0.01, steps=20, params=ex.params, u=np.zeros((20, 1)), store_every=2)
+    with pytest.raises(ValueError, match=r"one step in 2 \(store_every=2\)"):
+        solvers.tracking_lqr(sim, thin, Q=np.ones(4), R=[0.1])
+    (u,) = ex.model.inputs
+    g2 = solvers.TrajectoryProblem(ex.model, rule="gauss2", N=8, T=2.0, running_cost=u**2,
+                                   initial={"q": [0, 0], "v": [0, 0]}, final={"q": [1, np.pi], "v": [0, 0]}
+                                   ).solve(ex.params)
+    with pytest.raises(ValueError, match=r"inputs have sizes \{'u': 2\}.*GalerkinDMOC\(model, rule\)\.equations"):
+        solvers.tracking_lqr(sim, g2, Q=np.ones(4), R=[0.1])
+    from derive.models.optimal_control import satellite
+
+    sx = satellite()
+    geqs = derive.euler_poincare(sx.model, derive.cayley(sx.model.group), rule="trapezoid")
+    tau = geqs.inputs["u"]
+    c, s = np.cos(0.5), np.sin(0.5)
+    target = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    ref = solvers.TrajectoryProblem(geqs, N=10, T=5.0, running_cost=sum(t**2 for t in tau),
+                                    initial={"g": np.eye(3).ravel(), "omega": [0, 0, 0]},
+                                    final={"g": target.ravel(), "omega": [0, 0, 0]}).solve(sx.params)
+    gsim = solvers.compile(geqs, backend="vm")
+    lqr = solvers.tracking_lqr(gsim, ref, Q=np.ones(12), R=np.ones(3))
+    with pytest.raises(ValueError, match="group constraint"):
+        lqr.simulate(gsim, g0=2 * np.eye(3), omega0=[0, 0, 0])
+    assert lqr.simulate(gsim, g0=np.eye(3), omega0=[0.01, 0, 0]).steps == 10
