@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable, Sequence
 
 import sympy as sp
@@ -299,14 +300,14 @@ class MatrixGroup:
     # -- built-in representations ---------------------------------------------------------------
     def standard(self) -> "Representation":
         """The defining representation rho(g) = g on R^n (n = matrix size)."""
-        return representation(self, lambda g: g, name=f"{self.name} on R^{self.size}")
+        return representation(self, _defining_action, name=f"{self.name} on R^{self.size}")
 
     def rotation(self) -> "Representation":
         """SE(k): the rotation block acting on R^k (the homomorphism SE(k) -> SO(k))."""
         if self.family not in ("SE2", "SE3"):
             raise ValueError(f"rotation() is defined for SE(2) and SE(3), not {self.name}")
         k = self.size - 1
-        return representation(self, lambda g: g[:k, :k], name=f"{self.name} rotation on R^{k}")
+        return representation(self, partial(_rotation_action, k), name=f"{self.name} rotation on R^{k}")
 
     def adjoint(self) -> "Representation":
         """Ad on the Lie algebra (R^d)."""
@@ -314,11 +315,11 @@ class MatrixGroup:
 
     def coadjoint(self) -> "Representation":
         """Ad*_{g^{-1}} = Ad_{g^{-1}}^T on the dual of the algebra."""
-        return representation(self, lambda g: self.Ad(self.inverse(g)).T, name=f"Ad* of {self.name}")
+        return representation(self, partial(_coadjoint_action, self), name=f"Ad* of {self.name}")
 
     def trivial(self, n: int) -> "Representation":
         """rho(g) = I_n."""
-        return representation(self, lambda g: sp.eye(n), name=f"trivial R^{n}")
+        return representation(self, partial(_trivial_action, n), name=f"trivial R^{n}")
 
     def factor(self, i: int, rep: "Representation") -> "Representation":
         """Pull a representation of factor ``i`` back to this product (acting through block i)."""
@@ -326,7 +327,7 @@ class MatrixGroup:
             raise ValueError(f"{self.name} is not a direct product")
         if rep.group is not self.factors[i]:
             raise ValueError(f"the representation is of {rep.group.name}, not of factor {i} ({self.factors[i].name})")
-        return representation(self, lambda g: rep.action(self.blocks(g)[i]), name=f"{rep.name} (factor {i})")
+        return representation(self, partial(_factor_action, self, i, rep.action), name=f"{rep.name} (factor {i})")
 
     def random_element(self, rng: random.Random) -> sp.Matrix:
         """An exact rational group element: the Cayley image of a random rational algebra element."""
@@ -336,6 +337,34 @@ class MatrixGroup:
 
     def __repr__(self) -> str:
         return f"MatrixGroup({self.name}, dim {self.dim}, {self.size}x{self.size} matrices)"
+
+
+# -- actions of the built-in representations ----------------------------------------------------
+# Module-level functions (bound with functools.partial), not lambdas: a Representation stores its
+# action, and models holding one must pickle (for process pools and caches).
+
+def _defining_action(g: sp.Matrix) -> sp.Matrix:
+    return g
+
+
+def _rotation_action(k: int, g: sp.Matrix) -> sp.Matrix:
+    return g[:k, :k]
+
+
+def _coadjoint_action(group: MatrixGroup, g: sp.Matrix) -> sp.Matrix:
+    return group.Ad(group.inverse(g)).T
+
+
+def _trivial_action(n: int, g: sp.Matrix) -> sp.Matrix:
+    return sp.eye(n)
+
+
+def _factor_action(group: MatrixGroup, i: int, action, g: sp.Matrix) -> sp.Matrix:
+    return action(group.blocks(g)[i])
+
+
+def _direct_sum_action(reps: tuple, g: sp.Matrix) -> sp.Matrix:
+    return sp.diag(*[r(g) for r in reps])
 
 
 # -- built-in groups --------------------------------------------------------------------------
@@ -547,5 +576,5 @@ def direct_sum(*reps: Representation) -> Representation:
     """rho_1 (+) ... (+) rho_m acting block-diagonally on the concatenated spaces."""
     if not reps or len({id(r.group) for r in reps}) != 1:
         raise ValueError("direct_sum needs representations of one and the same group")
-    return representation(reps[0].group, lambda g: sp.diag(*[r(g) for r in reps]),
+    return representation(reps[0].group, partial(_direct_sum_action, reps),
                           name=" + ".join(r.name for r in reps))

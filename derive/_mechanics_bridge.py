@@ -71,7 +71,9 @@ def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = 
     ------
     ModelError
         Listing every problem (higher derivatives of q, explicit time dependence, a load that is
-        not a (Point | ReferenceFrame, Vector) pair, loads without the inertial frame, ...).
+        not a (Point | ReferenceFrame, Vector) pair, loads without the inertial frame, ...); also
+        for a first argument that is neither an expression nor a ``LagrangesMethod`` (e.g. a
+        ``KanesMethod``) and for a q that is not a list of dynamicsymbols (e.g. a single one).
 
     Examples
     --------
@@ -87,7 +89,7 @@ def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = 
     >>> model.q, model.v, sp.simplify(model.lagrangian - (m*l**2*model.v[0]**2/2 + m*g*l*sp.cos(model.q[0])))
     ((theta,), (theta_dot,), 0)
     """
-    from sympy.physics.mechanics import LagrangesMethod
+    from sympy.physics.mechanics import KanesMethod, LagrangesMethod
 
     problems: list[str] = []
     forces = list(forces)
@@ -102,13 +104,28 @@ def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = 
         n_hol_velocity = len(lm._hol_coneqs)
         nonholonomic = list(lm.coneqs[n_hol_velocity:]) + nonholonomic
     no_strings([lagrangian, holonomic, nonholonomic, inputs], "from_mechanics()")
+    what = f"from_mechanics {name!r}"
+    if not isinstance(lagrangian, sp.Basic):
+        # checked here: sympify would fail later with a bare SympifyError (e.g. for a KanesMethod)
+        try:
+            lagrangian = sp.sympify(lagrangian, strict=True)
+        except sp.SympifyError:
+            raise ModelError(what, [
+                "the first argument must be a Lagrangian (a sympy expression in q(t), q'(t), e.g. "
+                f"Lagrangian(N, *bodies)) or a LagrangesMethod, got a {type(lagrangian).__name__}"
+                + ("; a KanesMethod is not supported: pass Lagrangian(N, *bodies) of the same bodies"
+                   if isinstance(lagrangian, KanesMethod) else "")]) from None
     if q is None:
-        raise ModelError(f"from_mechanics {name!r}", ["give the generalised coordinates q (dynamicsymbols q(t))"])
-    q = list(q)
+        raise ModelError(what, ["give the generalised coordinates q (dynamicsymbols q(t))"])
+    if isinstance(q, sp.Basic) and not isinstance(q, sp.MatrixBase):
+        raise ModelError(what, [f"q must be a list of dynamicsymbols q(t): write q=[{q}], not q={q}"])
+    try:
+        q = list(q)
+    except TypeError:
+        raise ModelError(what, [f"q must be a list of dynamicsymbols q(t), got a {type(q).__name__}"]) from None
     bad = [x for x in q if not _is_dynamic(x)]
     if bad:
-        raise ModelError(f"from_mechanics {name!r}",
-                         [f"q must be dynamicsymbols q(t) (e.g. dynamicsymbols('q1 q2')); not: {bad}"])
+        raise ModelError(what, [f"q must be dynamicsymbols q(t) (e.g. dynamicsymbols('q1 q2')); not: {bad}"])
     t = _t()
     qs, vs = coordinates([x.func.__name__ for x in q])
     qdot = [x.diff(t) for x in q]
@@ -139,7 +156,7 @@ def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = 
     hol = [plain(c, f"holonomic[{i}]") for i, c in enumerate(holonomic)]
     nonhol = [plain(c, f"nonholonomic[{i}]") for i, c in enumerate(nonholonomic)]
     if problems:
-        raise ModelError(f"from_mechanics {name!r}", problems)
+        raise ModelError(what, problems)
     if all(f == 0 for f in Q):
         Q = []
     if params is None:

@@ -9,8 +9,9 @@ build files, with no Python needed to build or run them.
 ``<name>_api.h/.c``         sizes (``<NAME>_NX`` ...), the prototype of ``<name>_run`` and, for
                             every generated function ``f``, a plain wrapper ``f_eval(in..., out...)``
                             that manages CasADi's work arrays itself
-``main.c``                  an example: initial data and parameters from the command line, the
-                            run, the states printed one step per line
+``main.c``                  an example: initial data (checked against the constraints, as
+                            ``Simulator.run`` does) and parameters from the command line, the
+                            run, t and the state printed one step per line
 ``Makefile``, ``CMakeLists.txt``  build ``<name>_demo`` (``make``, or ``cmake -B build && cmake --build build``)
 ``manifest.json``           argument layout, scheme, versions
 ==========================  ===================================================================
@@ -95,18 +96,61 @@ def _wrapper(fn: ca.Function) -> tuple[str, str]:
     return f"/* {doc} (dense, column-major); 0 on success */\n{proto};", body
 
 
-def _main_c(name: str, s: dict[str, int]) -> str:
+#: |residual| above which the example program refuses the initial data: Simulator.run's test
+#: (solvers/_simulate.py, ``_check_consistency``)
+CONSISTENCY_TOL = 1e-9
+
+
+def _c_string(text: str) -> str:
+    """A C string literal of ``text`` (UTF-8; quotes, backslashes and non-ASCII bytes escaped)."""
+    out = []
+    for b in text.encode():
+        c = chr(b)
+        out.append(c if 32 <= b < 127 and c not in '"\\?' else f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def _main_c(name: str, s: dict[str, int], data: list[tuple[str, int]], consistency: dict[str, int],
+            clock: int | None) -> str:
+    """The example program. ``data``: the initial-data blocks (name, size); ``consistency``: the
+    initial-data residual blocks; ``clock``: the column of the carried clock (t_0, k) in the
+    state of non-autonomous equations, else None."""
     N = name.upper()
+    layout = ", ".join(f"{b}[{n}]" for b, n in data) or "none"
+    if clock is None:
+        t_doc, t_expr = "t = k H", "k * h"
+    else:   # the times the steps used, as Trajectory.t: t_0 + k h from the carried clock
+        t_doc, t_expr = "t = t0 + k H (t0 in d)", f"X[k * {N}_NX + {clock}] + X[k * {N}_NX + {clock + 1}] * h"
+    helper, check, o = "", "", 0
+    if consistency:
+        helper = f"""
+static int off_constraints(const char* what, double residual) {{
+  fprintf(stderr, "initial data violate the %s: residual %.3g (> %g); give initial data on the constraint set\\n",
+          what, residual, {N}_CONS_TOL);
+  return 5;
+}}
+"""
+        check = "  /* refuse initial data off the constraint set, as Simulator.run does (NaN fails too) */\n"
+    for cname, size in consistency.items():
+        check += (f"  for (i = {o}; i < {o + size}; ++i)\n"
+                  f"    if (!(fabs(cons[i]) <= {N}_CONS_TOL)) return off_constraints({_c_string(cname)}, cons[i]);\n")
+        o += size
     return f"""/* Example: run {name} from C. Build with `make` (or CMake), then
      ./{name}_demo STEPS H d[{s['d']}]... p[{s['p']}]...
-   prints t and the state x ({s['x']} values) of every step; inputs (if any) are held at zero. */
+   with STEPS > 0, H > 0, the initial data d = ({layout}) and the parameters p in
+   manifest.json's order. Prints {t_doc} and the state x ({s['x']} values) of every step
+   k = 0..STEPS; inputs (if any) are held at zero. Exit status: 0 done, 1 Newton failed,
+   2 bad arguments, 3 evaluating the initial state failed, 4 out of memory, 5 initial data
+   off the constraint set. */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include "{name}_api.h"
-
+{helper}
 int main(int argc, char** argv) {{
   long long n, k, fail;
   int i;
+  char* end;
   double h, d[{N}_ND + 1], P[{N}_NP + 1], x0[{N}_NX + 1], zg0[{N}_NZ + 1], cons[{N}_NCONS + 1];
   double *X, *Z, *R, *INV, *U, *TOL;
   long long* NIT;
@@ -114,18 +158,30 @@ int main(int argc, char** argv) {{
     fprintf(stderr, "usage: %s STEPS H d[%d] p[%d]\\n", argv[0], {N}_ND, {N}_NP);
     return 2;
   }}
-  n = atoll(argv[1]); h = atof(argv[2]);
+  n = strtoll(argv[1], &end, 10);
+  if (end == argv[1] || *end || n <= 0) {{
+    fprintf(stderr, "STEPS must be a positive integer, got '%s'\\n", argv[1]);
+    return 2;
+  }}
+  h = strtod(argv[2], &end);
+  if (end == argv[2] || *end || !(h > 0) || !isfinite(h)) {{
+    fprintf(stderr, "H must be a positive finite number, got '%s'\\n", argv[2]);
+    return 2;
+  }}
   for (i = 0; i < {N}_ND; ++i) d[i] = atof(argv[3 + i]);
   for (i = 0; i < {N}_NP; ++i) P[i] = atof(argv[3 + {N}_ND + i]);
-  if ({name}_init_eval(d, P, &h, x0, zg0, cons)) return 3;  /* initial data -> state, Newton guess */
-  X = malloc(sizeof(double) * (n + 1) * {N}_NX); Z = malloc(sizeof(double) * (n * {N}_NZ + 1));
+  if ({name}_init_eval(d, P, &h, x0, zg0, cons)) {{  /* initial data -> state, Newton guess */
+    fprintf(stderr, "evaluating the initial state failed\\n");
+    return 3;
+  }}
+{check}  X = malloc(sizeof(double) * (n + 1) * {N}_NX); Z = malloc(sizeof(double) * (n * {N}_NZ + 1));
   R = malloc(sizeof(double) * n); INV = malloc(sizeof(double) * (n * {N}_NINV + 1));
   U = calloc(n * {N}_NU + 1, sizeof(double)); NIT = malloc(sizeof(long long) * n); TOL = malloc(sizeof(double) * n);
-  if (!X || !Z || !R || !INV || !U || !NIT || !TOL) return 4;
+  if (!X || !Z || !R || !INV || !U || !NIT || !TOL) {{ fprintf(stderr, "out of memory\\n"); return 4; }}
   fail = {name}_run(n, x0, zg0, U, P, h, {N}_TOL, {N}_MAX_ITER, X, Z, R, INV, NIT, TOL);
   if (fail != -1) {{ fprintf(stderr, "Newton failed at step %lld\\n", fail); return 1; }}
   for (k = 0; k <= n; ++k) {{
-    printf("%.17g", k * h);
+    printf("%.17g", {t_expr});
     for (i = 0; i < {N}_NX; ++i) printf(" %.17g", X[k * {N}_NX + i]);
     printf("\\n");
   }}
@@ -161,13 +217,20 @@ def export_c(eqs: DiscreteEquations, directory: str | Path, *, tol: float = 1e-1
     driver = driver_source(name, s, f.rtol, f.jacobian_columns, f.keep_jacobian, f.fuse_first)
     N = name.upper()
     wrappers = [_wrapper(fn) for fn in functions]
+    clock, o = None, 0   # column of the carried clock (t_0, k) of non-autonomous equations
+    for block, size in eqs.state.sizes.items():
+        if block == "clock" and eqs.time is not None:
+            clock = o
+        o += size
     sizes = {"NX": s["x"], "NZ": s["z"], "NU": s["u"], "NP": s["p"], "ND": s["d"], "NINV": s["inv"],
              "NCONS": s["cons"]}
     api_h = (f"/* {name}: sizes, the stepping driver and plain wrappers of the generated functions "
              f"(written by dmech). */\n#ifndef {N}_API_H\n#define {N}_API_H\n#include \"{name}.h\"\n"
              "#ifdef __cplusplus\nextern \"C\" {\n#endif\n"
              + "".join(f"#define {N}_{k} {v}\n" for k, v in sizes.items())
-             + f"#define {N}_TOL {f.tol!r}\n#define {N}_MAX_ITER {f.max_iter}\n\n"
+             + f"#define {N}_TOL {f.tol!r}\n#define {N}_MAX_ITER {f.max_iter}\n"
+             + "/* |initial-data residual| above which the initial data are off the constraint set */\n"
+             + f"#define {N}_CONS_TOL {CONSISTENCY_TOL!r}\n\n"
              + f"#define {N}_CARRY {carry_size(s['z'])}\n\n"
              + "/* the whole run: -1 when every step met tol, else the first failed step */\n"
              + _run_prototype(name, driver) + "\n"
@@ -191,8 +254,9 @@ def export_c(eqs: DiscreteEquations, directory: str | Path, *, tol: float = 1e-1
              f"target_include_directories({name} PUBLIC ${{CMAKE_CURRENT_SOURCE_DIR}})\n"
              f"add_executable({name}_demo main.c)\n"
              f"target_link_libraries({name}_demo PRIVATE {name})\nif(UNIX)\n  target_link_libraries({name} PUBLIC m)\nendif()\n")
+    main_c = _main_c(name, s, list(eqs.initial_data.sizes.items()), f.consistency_sizes, clock)
     files = {f"{name}.c": source, f"{name}.h": header, f"{name}_run.c": driver, f"{name}_api.h": api_h,
-             f"{name}_api.c": api_c, "main.c": _main_c(name, s), "Makefile": makefile, "CMakeLists.txt": cmake}
+             f"{name}_api.c": api_c, "main.c": main_c, "Makefile": makefile, "CMakeLists.txt": cmake}
     for fn, text in files.items():
         (folder / fn).write_text(text)
     digest = hashlib.sha256("".join(files[k] for k in sorted(files)).encode()).hexdigest()

@@ -5,6 +5,8 @@ advected parameters are body-frame images a = g^{-1} . a_spatial.
 """
 from __future__ import annotations
 
+from functools import partial
+
 import sympy as sp
 
 from .._euler_poincare import Advected, ReducedModel, Shape
@@ -26,6 +28,11 @@ def _sym_matrix(prefix: str) -> tuple[sp.Matrix, list[sp.Symbol]]:
             s[(i, j)] = sp.Symbol(f"{prefix}{i + 1}{j + 1}", real=True)
     M = sp.Matrix(3, 3, lambda i, j: s[(min(i, j), max(i, j))])
     return M, list(s.values())
+
+
+def _inverse_transpose(G, g: sp.Matrix) -> sp.Matrix:
+    """rho(g) = g^{-T}; a module-level function, not a lambda, so that the model pickles."""
+    return G.inverse(g).T
 
 
 def free_rigid_body() -> Example:
@@ -163,7 +170,7 @@ def rigid_body_se3(gravity: bool = True) -> Example:
     if gravity:
         ell -= m * g * (sum(ai * ci for ai, ci in zip(a[:3], c)) + a[3])
         params.append(g)
-        covector = representation(G, lambda h: G.inverse(h).T, name="SE3 on covectors (g^-T)")
+        covector = representation(G, partial(_inverse_transpose, G), name="SE3 on covectors (g^-T)")
         advected = [Advected("a", a, covector, (0, 0, 1, 0))]
         # K(a) = (0, n): translation along the plane normal n = R^T e_3 is equivariant
         # (Ad_g (0, n) = (0, R n)); its Kelvin–Noether quantity is the vertical linear momentum.

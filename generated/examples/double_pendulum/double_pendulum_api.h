@@ -14,6 +14,8 @@ extern "C" {
 #define DOUBLE_PENDULUM_NCONS 0
 #define DOUBLE_PENDULUM_TOL 1e-12
 #define DOUBLE_PENDULUM_MAX_ITER 50
+/* |initial-data residual| above which the initial data are off the constraint set */
+#define DOUBLE_PENDULUM_CONS_TOL 1e-09
 
 #define DOUBLE_PENDULUM_CARRY 21
 

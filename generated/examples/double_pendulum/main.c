@@ -1,6 +1,11 @@
 /* Example: run double_pendulum from C. Build with `make` (or CMake), then
      ./double_pendulum_demo STEPS H d[4]... p[5]...
-   prints t and the state x (4 values) of every step; inputs (if any) are held at zero. */
+   with STEPS > 0, H > 0, the initial data d = (q[2], v[2]) and the parameters p in
+   manifest.json's order. Prints t = k H and the state x (4 values) of every step
+   k = 0..STEPS; inputs (if any) are held at zero. Exit status: 0 done, 1 Newton failed,
+   2 bad arguments, 3 evaluating the initial state failed, 4 out of memory, 5 initial data
+   off the constraint set. */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include "double_pendulum_api.h"
@@ -8,6 +13,7 @@
 int main(int argc, char** argv) {
   long long n, k, fail;
   int i;
+  char* end;
   double h, d[DOUBLE_PENDULUM_ND + 1], P[DOUBLE_PENDULUM_NP + 1], x0[DOUBLE_PENDULUM_NX + 1], zg0[DOUBLE_PENDULUM_NZ + 1], cons[DOUBLE_PENDULUM_NCONS + 1];
   double *X, *Z, *R, *INV, *U, *TOL;
   long long* NIT;
@@ -15,14 +21,26 @@ int main(int argc, char** argv) {
     fprintf(stderr, "usage: %s STEPS H d[%d] p[%d]\n", argv[0], DOUBLE_PENDULUM_ND, DOUBLE_PENDULUM_NP);
     return 2;
   }
-  n = atoll(argv[1]); h = atof(argv[2]);
+  n = strtoll(argv[1], &end, 10);
+  if (end == argv[1] || *end || n <= 0) {
+    fprintf(stderr, "STEPS must be a positive integer, got '%s'\n", argv[1]);
+    return 2;
+  }
+  h = strtod(argv[2], &end);
+  if (end == argv[2] || *end || !(h > 0) || !isfinite(h)) {
+    fprintf(stderr, "H must be a positive finite number, got '%s'\n", argv[2]);
+    return 2;
+  }
   for (i = 0; i < DOUBLE_PENDULUM_ND; ++i) d[i] = atof(argv[3 + i]);
   for (i = 0; i < DOUBLE_PENDULUM_NP; ++i) P[i] = atof(argv[3 + DOUBLE_PENDULUM_ND + i]);
-  if (double_pendulum_init_eval(d, P, &h, x0, zg0, cons)) return 3;  /* initial data -> state, Newton guess */
+  if (double_pendulum_init_eval(d, P, &h, x0, zg0, cons)) {  /* initial data -> state, Newton guess */
+    fprintf(stderr, "evaluating the initial state failed\n");
+    return 3;
+  }
   X = malloc(sizeof(double) * (n + 1) * DOUBLE_PENDULUM_NX); Z = malloc(sizeof(double) * (n * DOUBLE_PENDULUM_NZ + 1));
   R = malloc(sizeof(double) * n); INV = malloc(sizeof(double) * (n * DOUBLE_PENDULUM_NINV + 1));
   U = calloc(n * DOUBLE_PENDULUM_NU + 1, sizeof(double)); NIT = malloc(sizeof(long long) * n); TOL = malloc(sizeof(double) * n);
-  if (!X || !Z || !R || !INV || !U || !NIT || !TOL) return 4;
+  if (!X || !Z || !R || !INV || !U || !NIT || !TOL) { fprintf(stderr, "out of memory\n"); return 4; }
   fail = double_pendulum_run(n, x0, zg0, U, P, h, DOUBLE_PENDULUM_TOL, DOUBLE_PENDULUM_MAX_ITER, X, Z, R, INV, NIT, TOL);
   if (fail != -1) { fprintf(stderr, "Newton failed at step %lld\n", fail); return 1; }
   for (k = 0; k <= n; ++k) {
