@@ -165,17 +165,37 @@ def _batch_size(shapes: dict[str, int]) -> int:
 
 
 def _rows(a: np.ndarray, size: int, what: str) -> np.ndarray:
-    """``a`` as (members, size): a single row (size,) or (1, size) is shared by all members."""
+    """``a`` as (members, size).
+
+    A single row (size,) or (1, size) is shared by all members, (B, size) gives one row per
+    member, and a block of one entry also takes (B,), one value each. A block of k x k entries
+    (a group element g0) also takes its matrix, as :meth:`Simulator.run` does: (k, k) shared, or
+    (B, k, k) one per member, read row by row. No array reads two ways: (k, k) is never B rows of
+    k x k entries, as that needs k = 1.
+    """
     a = given = _floats(a, f"run_batch: {what}")
+    k = math.isqrt(max(size, 0))
+    square = k > 1 and k * k == size
     if a.ndim <= 1:   # one row shared by every member; for a block of size 1 also (B,): one value each
         a = a.reshape(-1, 1) if size == 1 else a.reshape(1, -1)
+    elif square and a.shape[-2:] == (k, k) and a.ndim <= 3:   # matrices: (k, k) shared, (B, k, k) each
+        a = a.reshape(-1, size)
     if a.ndim != 2 or a.shape[1] != size:
         raise ValueError(f"run_batch: {what} has shape {given.shape}; expected ({size},) for every member "
-                         f"or (B, {size}) for one row per member")
+                         f"or (B, {size}) for one row per member"
+                         + (f" (or as matrices: ({k}, {k}), or (B, {k}, {k}))" if square else ""))
     if not np.all(np.isfinite(a)):
         bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
         raise ValueError(f"run_batch: {what} is not finite in members {bad[:10].tolist()}")
     return a
+
+
+def _members(a, size: int | None, what: str) -> int:
+    """How many members a block gives, read as :func:`_rows` reads it (``size`` None: a name the
+    equations do not have, reported later with the expected names)."""
+    if size is None:
+        return np.atleast_2d(_floats(a, f"run_batch: {what}")).shape[0]
+    return _rows(a, size, what).shape[0]
 
 
 def _param_matrix(sim: "Simulator", params: Mapping | None) -> tuple[np.ndarray, int]:
@@ -313,13 +333,11 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
     U = _input_array(sim, u, steps)
     lead = {"params": nP, "u": U.shape[0]}
     if state0 is not None:
-        lead |= {f"state0[{k!r}]": np.atleast_2d(_floats(v, f"run_batch: state0[{k!r}]")).shape[0]
+        lead |= {f"state0[{k!r}]": _members(v, sim.eqs.state.sizes.get(k), f"state0[{k!r}]")
                  for k, v in dict(state0).items()}
     sizes = sim.eqs.initial_data.sizes
-    for k, v in initial.items():   # members per initial-data block, read as _rows reads them
-        a = _floats(v, f"run_batch: initial data {k}")
-        one = sizes.get(k[:-1] if k.endswith("0") else k) == 1 and a.ndim == 1
-        lead[k] = a.size if one else np.atleast_2d(a).shape[0]
+    for k, v in initial.items():   # members per initial-data block (q0= or q=, as _data_matrix reads them)
+        lead[k] = _members(v, sizes.get(k[:-1] if k.endswith("0") and k[:-1] in sizes else k), f"initial data {k}")
     B = _batch_size(lead)
     start = time.perf_counter()
     if sim.library is not None:   # initial states in C too, unless the members start from states

@@ -54,7 +54,8 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
     grid : dict name -> 1-D values
         The Cartesian product of the values; each name becomes a dimension with those
         coordinates. A name is a parameter (``"g"`` or its Symbol), one component of initial data
-        (``"q0[1]"``), or (for callables) a keyword argument.
+        (``"q0[1]"``), or (for callables) a keyword argument. Two names for one quantity (``"g"``
+        and its Symbol, ``"q0"`` and ``"q0[0]"``) raise ``ValueError``.
     points : dict name -> sequence of equal length
         Instead of a grid: a list of points along one dimension ``point``; a value may be a whole
         vector per point (``"q0"`` of shape (M, n)).
@@ -82,7 +83,9 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         Starting the processes takes seconds (imports): for a few cheap points use 1.
     **fixed
         The target's other arguments: for a simulator ``h=, steps=, params=, q0=, v0=, u=``...,
-        for a problem ``params=, guess=, u=``, for a callable its keywords.
+        for a problem ``params=, guess=, u=``, for a callable its keywords. Fixed initial data
+        are one member's block, shared by every point, in a layout :meth:`Simulator.run` takes
+        (e.g. ``g0=`` as the (3, 3) matrix); anything else raises ``ValueError`` before any work.
 
     Returns
     -------
@@ -91,7 +94,10 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         ...) over ``time`` / ``step`` and ``<block>_dim`` (symbol names), residuals, invariants;
         for a problem also ``cost``, ``success``, ``status``, ``iterations``; for every target
         ``failed_step`` (-1 or the first failed step of a simulation) and ``error`` ('' or the
-        message). Save with ``ds.to_netcdf(path, engine="h5netcdf")``.
+        message). A result whose shape (or presence) differs between members takes the shape of
+        the first member in grid order that returned it; every other member without an error gets
+        NaN there and the error ``"inconsistent result: ..."`` naming the key and both shapes.
+        Save with ``ds.to_netcdf(path, engine="h5netcdf")``.
     """
     if progress is not None:   # the older spelling
         import warnings
@@ -111,7 +117,7 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         raise ValueError("reduce= applies to simulator sweeps; a callable can return what it wants to keep")
     fixed = dict(fixed)
     if isinstance(fixed.get("params"), Mapping):  # names, not Symbols, travel to the workers
-        fixed["params"] = {str(k): v for k, v in fixed["params"].items()}
+        fixed["params"] = _by_name(fixed["params"], "params")
     spec = SweepSpec(kind, keys, fixed, reduce, continuation is not None)
     _check_keys(target, spec)
     _check_values(spec, values)
@@ -150,7 +156,7 @@ def _points(grid, points):
     if (grid is None) == (points is None):
         raise ValueError("give exactly one of grid= (a Cartesian product) or points= (a list of points)")
     if grid is not None:
-        axes = {str(k): np.asarray(v) for k, v in dict(grid).items()}
+        axes = {k: np.asarray(v) for k, v in _by_name(grid, "grid").items()}
         for k, a in axes.items():
             if a.ndim != 1 or a.size == 0:
                 raise ValueError(f"grid[{k!r}] must be a non-empty 1-D sequence of values, got shape {a.shape}")
@@ -158,12 +164,25 @@ def _points(grid, points):
         mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []
         values = {k: m.reshape(-1) for k, m in zip(axes, mesh)}
         return shape, tuple(axes), axes, values
-    vals = {str(k): np.asarray(v) for k, v in dict(points).items()}
+    vals = {k: np.asarray(v) for k, v in _by_name(points, "points").items()}
     lengths = {k: (a.shape[0] if a.ndim else 0) for k, a in vals.items()}
     if not vals or len(set(lengths.values())) != 1 or 0 in lengths.values():
         raise ValueError(f"points= needs sequences of one common, non-zero length; got lengths {lengths}")
     n = next(iter(lengths.values()))
     return (n,), ("point",), {"point": np.arange(n)}, vals
+
+
+def _by_name(mapping: Mapping, what: str) -> dict:
+    """``mapping`` keyed by names (``str`` of each key), refusing two keys with one name, e.g.
+    ``"g"`` and the Symbol g: one would silently replace the other."""
+    out, given = {}, {}
+    for k, v in dict(mapping).items():
+        name = str(k)
+        if name in out:
+            raise ValueError(f"{what}: {given[name]!r} ({type(given[name]).__name__}) and {k!r} "
+                             f"({type(k).__name__}) are both {name!r}; give each name once")
+        out[name], given[name] = v, k
+    return out
 
 
 def _split_key(key: str) -> tuple[str, int | None]:
@@ -175,14 +194,24 @@ def _split_key(key: str) -> tuple[str, int | None]:
 
 
 def _check_keys(target, spec: SweepSpec) -> None:
-    """Refuse names the target does not have, before any work is shipped."""
+    """Refuse, before any work is shipped, names the target does not have, two names for one
+    quantity (``"q0"`` with ``"q0[0]"``, or ``"q0[1]"`` with ``"q0[01]"``: one would override the
+    other), and fixed initial data that are not one member's block."""
     if spec.kind == "callable":
         return
     eqs = target.eqs
     pnames = [str(s) for s in eqs.params]
     dnames = {f"{n}0": s for n, s in eqs.initial_data.sizes.items()}
+    if spec.kind == "simulator":
+        _check_fixed_data(spec, dnames)
+    seen: dict[tuple[str, int | None], str] = {}
     for key in spec.keys:
         base, idx = _split_key(key)
+        for (b, i), other in seen.items():
+            if b == base and (i is None or idx is None or i == idx):
+                what = base if None in (i, idx) else f"{base}[{idx}]"
+                raise ValueError(f"swept {other!r} and {key!r} both set {what!r}; sweep each quantity under one name")
+        seen[base, idx] = key
         if base in pnames and idx is None:
             continue
         if spec.kind == "simulator" and base in dnames:
@@ -194,6 +223,23 @@ def _check_keys(target, spec: SweepSpec) -> None:
         choices = pnames + (list(dnames) if spec.kind == "simulator" else [])
         raise ValueError(f"swept {key!r} is not a parameter{' or initial data' if spec.kind == 'simulator' else ''} "
                          f"of {eqs.name!r}; choose from {choices}")
+
+
+def _check_fixed_data(spec: SweepSpec, dnames: Mapping[str, int]) -> None:
+    """Fixed initial data (``q0=``, ``g0=`` ...) are one member's block, shared by every point, in
+    any layout :meth:`Simulator.run` reads (e.g. g0 as its (3, 3) matrix); values per point are
+    swept instead (``points={"q0": ...}``). Refused here rather than in every member's task."""
+    for name, size in dnames.items():
+        if name not in spec.fixed:
+            continue
+        try:
+            a = np.asarray(spec.fixed[name], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"sweep: {name}= must be numbers, got {spec.fixed[name]!r}") from None
+        if a.size != size:
+            raise ValueError(f"sweep: {name}= has shape {a.shape}; give one member's {name} ({size} entries, as "
+                             f"Simulator.run takes it), shared by every point; sweep values per point with "
+                             f"points={{{name!r}: ...}} or its components with grid={{'{name}[i]': ...}}")
 
 
 def _check_values(spec: SweepSpec, values: Mapping[str, np.ndarray]) -> None:
@@ -398,6 +444,9 @@ def _simulator_run(sim, spec, payload, n, threads):
     run_kw = {k: fixed.pop(k) for k in ("h", "steps", "u", "check_initial", "state0") if k in fixed}
     initial = fixed
     data_names = {f"{d}0" for d in sim.eqs.initial_data.names}
+    for name in data_names & initial.keys():   # one member's block (_check_fixed_data), e.g. g0 as (3, 3):
+        if np.ndim(initial[name]) > 1:          # flat, as Simulator.run reads it, so run_batch sees one row
+            initial[name] = np.asarray(initial[name], dtype=float).reshape(-1)
     for key, vals in payload.items():
         base, idx = _split_key(key)
         if base not in data_names:
@@ -405,8 +454,8 @@ def _simulator_run(sim, spec, payload, n, threads):
         elif idx is None:
             initial[base] = np.asarray(vals, dtype=float).reshape(n, -1)
         else:
-            row = np.asarray(initial[base], dtype=float)
-            rows = np.array(np.broadcast_to(row, (n, row.shape[-1])))
+            row = np.asarray(initial[base], dtype=float)   # one member's flat block, or rows already
+            rows = row.copy() if row.ndim == 2 else np.tile(row.reshape(-1), (n, 1))   # (another component)
             rows[:, idx] = vals
             initial[base] = rows
     batch = sim.run_batch(**run_kw, params=params, threads=threads, **initial)
@@ -500,34 +549,44 @@ def _callable_record(r) -> dict:
     return out
 
 
+def _text(a: np.ndarray) -> bool:
+    return a.dtype.kind in "US"
+
+
+def _layout(a: np.ndarray) -> tuple:
+    """What the members' values of one result must share to be stacked: shape, text or numbers."""
+    return a.shape, _text(a)
+
+
+def _stack(rows: Sequence[np.ndarray | None], like: np.ndarray) -> np.ndarray:
+    """Rows of ``like``'s layout stacked along a new leading axis, NaN ('' for text) where None."""
+    if all(x is not None for x in rows):
+        return np.stack(rows)
+    out = np.full((len(rows), *like.shape), "" if _text(like) else np.nan, dtype=object if _text(like) else float)
+    for i, x in enumerate(rows):
+        if x is not None:
+            out[i] = x
+    return out.astype(str) if _text(like) else out
+
+
 def _stack_members(records: Sequence[dict | None], status) -> dict:
-    """Per-member records (None where a member failed) stacked along a new leading axis."""
-    n = len(records)
-    template = next((r for r in records if r is not None), None)
+    """Per-member records (None where a member failed) stacked along a new leading axis.
+
+    A result that every record holds in one layout becomes ``(dims, array)``, NaN ('' for text)
+    where a member failed. Any other (shapes differ, or some records lack it) stays
+    ``(None, [(dims, array) or None per member])``: whether a member is the odd one out is
+    decided over the whole sweep by :func:`_gather`, so it does not depend on the chunks.
+    """
     out: dict[str, Any] = {"__status__": (status[0], status[1].astype(str)), "__attrs__": {}}
-    if template is None:
-        out["__coords__"] = {}
-        return out
-    out["__coords__"] = template.get("__coords__", {})
-    for k, entry in template.items():
-        if k.startswith("__"):
-            continue
-        dims, a = entry[0], np.asarray(entry[1])
-        rows = [None if r is None or k not in r else np.asarray(r[k][1]) for r in records]
-        if any(x is None or x.shape != a.shape for x in rows):  # failed members, or a ragged result
-            if a.dtype.kind in "US":
-                fill, dtype = "", a.dtype
-            else:
-                fill, dtype = np.nan, np.float64
-            stacked = np.full((n, *a.shape), fill, dtype=object if a.dtype.kind in "US" else dtype)
-            for i, x in enumerate(rows):
-                if x is not None and x.shape == a.shape:
-                    stacked[i] = x
-            if a.dtype.kind in "US":
-                stacked = stacked.astype(str)
+    present = [r for r in records if r is not None]
+    out["__coords__"] = present[0].get("__coords__", {}) if present else {}
+    for k in dict.fromkeys(k for r in present for k in r if not k.startswith("__")):
+        entries = [None if r is None or k not in r else (r[k][0], np.asarray(r[k][1])) for r in records]
+        given = [e for e in entries if e is not None]
+        if len(given) == len(present) and len({_layout(a) for _, a in given}) == 1:
+            out[k] = (given[0][0], _stack([None if e is None else e[1] for e in entries], given[0][1]))
         else:
-            stacked = np.stack(rows)
-        out[k] = (dims, stacked)
+            out[k] = (None, entries)
     return out
 
 
@@ -541,22 +600,21 @@ def _gather(results, tasks, M, shape, dims, coords, values, is_points):
     inverse[order] = np.arange(M)
     failed = np.concatenate([r["__status__"][0] for r in results])[inverse]
     error = np.concatenate([np.asarray(r["__status__"][1], dtype=str) for r in results])[inverse]
+    had_error = error != ""                # before any inconsistency is recorded: the same for every key
     first = next((r for r in results if len(r) > 3), results[0])
     data_vars, extra_coords = {}, dict(first.get("__coords__", {}))
-    for k, entry in first.items():
-        if k.startswith("__"):
-            continue
-        vdims, a = entry
-        parts = []
-        for r, idx in zip(results, tasks):
-            if k in r and r[k][1].shape[1:] == a.shape[1:]:
-                parts.append(np.asarray(r[k][1]))
-            else:  # a task in which every member failed
-                fill = "" if a.dtype.kind in "US" else np.nan
-                parts.append(np.full((len(idx), *a.shape[1:]), fill, dtype=a.dtype if a.dtype.kind in "USf" else float))
-        arr = np.concatenate([p.astype(float) if p.dtype != a.dtype and a.dtype.kind not in "US" else p
-                              for p in parts])[inverse]
+    where = (lambda m: f"point {m}") if is_points else (lambda m: "the point " + ", ".join(
+        f"{k}={_scalar(v[m])!r}" for k, v in values.items()))
+    odd: dict[int, list[str]] = {}         # member -> how its results differ from the others'
+    for k in dict.fromkeys(k for r in results for k in r if not k.startswith("__")):  # every key any member returned
+        vdims, arr = _gather_key(k, results, tasks, inverse, had_error, odd, where)
         data_vars[k] = (dims + tuple(vdims), arr.reshape(shape + arr.shape[1:]))
+    if odd:
+        error = error.astype(object)
+        for m, why in odd.items():
+            more = f"; and {len(why) - 3} more" if len(why) > 3 else ""   # e.g. every block of a Trajectory
+            error[m] = "inconsistent result: " + "; ".join(why[:3]) + more
+        error = error.astype(str)
     data_vars["failed_step"] = (dims, failed.reshape(shape))
     data_vars["error"] = (dims, error.reshape(shape))
     all_coords = dict(coords) | {k: v for k, v in extra_coords.items() if k not in dims}
@@ -566,3 +624,48 @@ def _gather(results, tasks, M, shape, dims, coords, values, is_points):
             all_coords[k] = (("point",) + tuple(f"{k}_dim{i}" for i in range(vv.ndim - 1)), vv)
     ds = xr.Dataset(data_vars, coords=all_coords, attrs=dict(first.get("__attrs__", {})) | {"dmech_format": "dmech-sweep-1"})
     return ds
+
+
+def _gather_key(k, results, tasks, inverse, had_error, odd, where) -> tuple[tuple, np.ndarray]:
+    """Result ``k`` of every member, in grid order: ``(dims, array (M, ...))``.
+
+    When the members that returned ``k`` do not agree, the first of them in grid order without an
+    error sets the layout; every other member without an error whose ``k`` has another layout,
+    or is missing, is listed in ``odd`` (member -> reasons naming the key and both layouts, its
+    error) and gets NaN or '' there: a ragged result is never a silent NaN, nor a key dropped.
+    """
+    parts = [r.get(k) for r in results]
+    stacked = [p for p in parts if p is not None and p[0] is not None]
+    if (len(stacked) == sum(p is not None for p in parts)
+            and len({(a.shape[1:], _text(a)) for _, a in stacked}) == 1
+            and all(p is not None or had_error[idx].all() for p, idx in zip(parts, tasks))):
+        vdims, a = stacked[0]   # one layout throughout; a task without k is one whose members all failed
+        blocks = []
+        for p, idx in zip(parts, tasks):
+            if p is None:
+                blocks.append(np.full((len(idx), *a.shape[1:]), "" if _text(a) else np.nan,
+                                      dtype=a.dtype if a.dtype.kind in "USf" else float))
+            else:
+                blocks.append(p[1])
+        return vdims, np.concatenate([x.astype(float) if x.dtype != a.dtype and not _text(a) else x
+                                      for x in blocks])[inverse]
+    entries = [None] * len(inverse)          # member by member: (dims, array) or None
+    for p, idx in zip(parts, tasks):
+        if p is not None:
+            for m, e in zip(idx, p[1] if p[0] is None else [(p[0], row) for row in p[1]]):
+                entries[m] = e
+    given = [m for m, e in enumerate(entries) if e is not None]
+    ref = next((m for m in given if not had_error[m]), given[0])
+    vdims, like = entries[ref]
+    rows = []
+    for m, e in enumerate(entries):
+        same = e is not None and _layout(e[1]) == _layout(like)
+        rows.append(e[1] if same else None)
+        if not same and not had_error[m]:
+            odd.setdefault(m, []).append(f"no {k!r}, which {where(ref)} returned" if e is None else
+                                         f"{k!r} has {_describe(e[1])}, but {where(ref)} returned {_describe(like)}")
+    return vdims, _stack(rows, like)
+
+
+def _describe(a: np.ndarray) -> str:
+    return f"shape {a.shape}" + (" (text)" if _text(a) else "")
