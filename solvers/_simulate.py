@@ -783,7 +783,8 @@ class Simulator:
                   **initial) -> "BatchTrajectory":
         """Run a batch of trajectories in compiled code, split over ``threads`` (default: every core).
 
-        Initial data (``q0=`` of shape (B, n) or (n,)), ``state0`` blocks, parameter values (a
+        Initial data (``q0=`` of shape (B, n) or (n,); a block of one entry also (B,), a k x k
+        block such as ``g0`` also (k, k) or (B, k, k)), ``state0`` blocks, parameter values (a
         number or a (B,) array each) and ``u`` ((B, steps, n_u) or one input shared by all) broadcast
         against each other. A member whose Newton iteration fails does not stop the others: see
         ``failed_step`` and ``error`` of the returned :class:`~solvers.BatchTrajectory`, whose arrays
