@@ -252,7 +252,11 @@ def _initial_states(sim: "Simulator", P: np.ndarray, h: float, B: int, state0, c
     if state0 is not None:
         if initial:
             raise ValueError("run_batch: give either state0= or initial data, not both")
-        rows = {k: _rows(v, e.state.sizes.get(k, -1), f"state0[{k!r}]") for k, v in dict(state0).items()}
+        state0 = dict(state0)
+        if set(state0) != set(e.state.names):   # (an unknown block was reported as "expected (-1,)")
+            raise ValueError(f"run_batch: state0 must give exactly the state blocks {list(e.state.names)}, got "
+                             f"{list(state0)}")
+        rows = {k: _rows(v, e.state.sizes[k], f"state0[{k!r}]") for k, v in state0.items()}
         _batch_size({k: a.shape[0] for k, a in rows.items()} | {"params": P.shape[0], "batch": B})
         x0s, zgs = [], []
         for b in range(B):

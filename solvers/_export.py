@@ -168,8 +168,15 @@ int main(int argc, char** argv) {{
     fprintf(stderr, "H must be a positive finite number, got '%s'\\n", argv[2]);
     return 2;
   }}
-  for (i = 0; i < {N}_ND; ++i) d[i] = atof(argv[3 + i]);
-  for (i = 0; i < {N}_NP; ++i) P[i] = atof(argv[3 + {N}_ND + i]);
+  for (i = 0; i < {N}_ND + {N}_NP; ++i) {{   /* every value a finite number ("abc" was read as 0) */
+    double v = strtod(argv[3 + i], &end);
+    if (end == argv[3 + i] || *end || !isfinite(v)) {{
+      fprintf(stderr, "%s %d must be a finite number, got '%s'\\n", i < {N}_ND ? "d" : "p",
+              i < {N}_ND ? i : i - {N}_ND, argv[3 + i]);
+      return 2;
+    }}
+    if (i < {N}_ND) d[i] = v; else P[i - {N}_ND] = v;
+  }}
   if ({name}_init_eval(d, P, &h, x0, zg0, cons)) {{  /* initial data -> state, Newton guess */
     fprintf(stderr, "evaluating the initial state failed\\n");
     return 3;

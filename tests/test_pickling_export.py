@@ -150,7 +150,7 @@ def heavy_top_demo(tmp_path_factory):
 
 
 def _run(exe, steps, h, data, params):
-    numbers = [repr(float(x)) for x in (*data, *params)]
+    numbers = [x if isinstance(x, str) else repr(float(x)) for x in (*data, *params)]
     return subprocess.run([str(exe), str(steps), str(h), *numbers],
                           capture_output=True, text=True, timeout=60)
 
@@ -187,6 +187,10 @@ def test_exported_main_refuses_non_positive_steps_and_h(heavy_top_demo):
         out = _run(exe, steps, h, data, p)
         assert out.returncode == 2 and out.stdout == "", (steps, h, out.returncode)
         assert f"{what} must be a positive" in out.stderr, out.stderr
+    # the data and parameters are numbers too (atof read "abc" as 0)
+    for bad_data, bad_p, what in ((["abc", *data[1:]], p, "d 0"), (data, [*p[:-1], "1e400"], f"p {len(p) - 1}")):
+        out = _run(exe, 3, 0.01, bad_data, bad_p)
+        assert out.returncode == 2 and f"{what} must be a finite number" in out.stderr, out.stderr
 
 
 @needs_make

@@ -596,3 +596,11 @@ def test_structurally_singular_newton_matrix_is_a_solver_error_on_the_vm():
     bad = dataclasses.replace(eqs, residual=sp.Matrix([r[0].subs(z1, 0), r[1].subs(z1, 0)]))
     with pytest.raises(solvers.SolverError, match=r"structural rank 1 of 2.*\['theta2_next'\] appear in no residual row"):
         _vm(bad).run(q0=[0.1, 0.2], v0=[0.0, 0.0], h=0.01, steps=3, params=ex.params)
+
+
+def test_run_batch_state0_with_an_unknown_block_names_the_blocks():
+    ex = derive.models.pendulum()
+    sim = _vm(derive.euler_lagrange(ex.model))
+    with pytest.raises(ValueError, match=r"state0 must give exactly the state blocks \['q', 'p'\], got \['x'\]"):
+        sim.run_batch(state0={"x": [0.1]}, h=0.01, steps=2, params=ex.params)   # was "expected (-1,)"
+    assert sim.run_batch(state0={"q": [0.1], "p": [0.0]}, h=0.01, steps=2, params=ex.params)["q"].shape == (1, 3, 1)

@@ -31,8 +31,15 @@ int main(int argc, char** argv) {
     fprintf(stderr, "H must be a positive finite number, got '%s'\n", argv[2]);
     return 2;
   }
-  for (i = 0; i < DOUBLE_PENDULUM_ND; ++i) d[i] = atof(argv[3 + i]);
-  for (i = 0; i < DOUBLE_PENDULUM_NP; ++i) P[i] = atof(argv[3 + DOUBLE_PENDULUM_ND + i]);
+  for (i = 0; i < DOUBLE_PENDULUM_ND + DOUBLE_PENDULUM_NP; ++i) {   /* every value a finite number ("abc" was read as 0) */
+    double v = strtod(argv[3 + i], &end);
+    if (end == argv[3 + i] || *end || !isfinite(v)) {
+      fprintf(stderr, "%s %d must be a finite number, got '%s'\n", i < DOUBLE_PENDULUM_ND ? "d" : "p",
+              i < DOUBLE_PENDULUM_ND ? i : i - DOUBLE_PENDULUM_ND, argv[3 + i]);
+      return 2;
+    }
+    if (i < DOUBLE_PENDULUM_ND) d[i] = v; else P[i - DOUBLE_PENDULUM_ND] = v;
+  }
   if (double_pendulum_init_eval(d, P, &h, x0, zg0, cons)) {  /* initial data -> state, Newton guess */
     fprintf(stderr, "evaluating the initial state failed\n");
     return 3;
