@@ -22,6 +22,7 @@ x^alpha(-tau*/nu) + O(eps) at t = 0.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -337,6 +338,9 @@ class MelnikovAnalysis:
                                                              backend=backend)
         self._maps: dict = {}
         self._checked, self._failed = 0, None   # the resolution check on _DELTAS (see _check_resolved)
+        # one thread extends the check at a time: two advancing _checked past the same chunk would
+        # count points as verified that were not
+        self._check_lock = threading.Lock()
         self.centre, self.h_centre, self.s_h = self._find_centre(c)
         self.sigma = -self.s_h   # minimum of H: clockwise (x1' = H_x2), maximum: counter-clockwise
         self.end = self._find_end(float(rad))
@@ -520,6 +524,10 @@ class MelnikovAnalysis:
     def _verify_to(self, delta: float) -> None:
         """Extend the checked part of ``_DELTAS`` (in chunks, from the centre side) until it reaches
         ``delta`` or a point fails; records the first failure (alpha, estimate) in ``_failed``."""
+        with self._check_lock:
+            self._verify_to_locked(delta)
+
+    def _verify_to_locked(self, delta: float) -> None:
         a_c, a_e = self._centre_end()
         while self._failed is None and self._checked < _DELTAS.size and \
                 (self._checked == 0 or _DELTAS[self._checked - 1] > delta):
@@ -527,9 +535,9 @@ class MelnikovAnalysis:
             al = a_e + (a_c - a_e) * d
             est = self._estimates(al)
             bad = np.nonzero(~(est <= PERIOD_TOL))[0]
-            if bad.size:
-                self._checked += int(bad[0])
+            if bad.size:   # (failure first: a reader that sees the new count also sees why it stops)
                 self._failed = (float(al[bad[0]]), float(est[bad[0]]))
+                self._checked += int(bad[0])
             else:
                 self._checked += d.size
 
