@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m solvers.demo
+	$(PY) -m dmech.solvers.demo
 
 test: $(STAMP)
 	$(PY) -m pytest
@@ -32,4 +32,4 @@ bench: $(STAMP)
 
 # the compile cache is per user (solvers.default_cache_dir(): $DMECH_CACHE or ~/.cache/dmech)
 clean-cache: $(STAMP)
-	$(PY) -c "import shutil, solvers; shutil.rmtree(solvers.default_cache_dir(), ignore_errors=True)"
+	$(PY) -c "import shutil; from dmech import solvers; shutil.rmtree(solvers.default_cache_dir(), ignore_errors=True)"

@@ -31,8 +31,8 @@ import numpy as np
 import sympy as sp
 from scipy.optimize import fsolve
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 H = 0.01
 
@@ -72,7 +72,7 @@ def continuous_rhs(model, params):
     CasADi function of L (the graph dmech translates; sympy's own derivatives of a 20-link L
     take minutes), the solve in numpy (the scipy side)."""
     import casadi as ca
-    from solvers._translate import Translator
+    from dmech.solvers._translate import Translator
 
     n = model.n
     y = ca.SX.sym("y", 2 * n)
@@ -163,8 +163,8 @@ def time_to_accuracy(n: int, rules=None, T: float = 2.0) -> None:
 
 def build_case(n: int, rule: str) -> dict:
     """One cold build, as solvers.compile does it, timed by phase; and its step time."""
-    from solvers._codegen import generate_units
-    from solvers._simulate import Simulator, _build
+    from dmech.solvers.native._codegen import generate_units
+    from dmech.solvers._simulate import Simulator, _build
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -202,7 +202,7 @@ def build_table(cases=BUILD_CASES) -> None:
 _MAIN_BUILD = """
 import json, resource, sys, time
 t0 = time.perf_counter()
-import derive, solvers
+from dmech import derive, solvers
 t1 = time.perf_counter()
 ex = derive.models.pendulum_chain({n})
 sim = solvers.compile(derive.euler_lagrange(ex.model, {rule!r}), directory={tmp!r})
@@ -219,8 +219,8 @@ def steps_vs_main(main_path: str, cases=((20, "midpoint"), (40, "midpoint"), (10
     import json
     import sys
 
-    from solvers._codegen import open_library
-    from solvers._simulate import Simulator, _build
+    from dmech.solvers.native._codegen import open_library
+    from dmech.solvers._simulate import Simulator, _build
 
     print(f"{'n':>4s} {'rule':>10s} {'main build':>10s} {'this build':>10s} {'main gcc cpu':>12s} {'this gcc cpu':>12s} "
           f"{'main us':>8s} {'this us':>8s} {'this/main':>9s}")

@@ -27,8 +27,8 @@ import warnings
 import numpy as np
 import sympy as sp
 
-import solvers
-from derive import History, LinearRFDE
+from dmech import solvers
+from dmech.derive import History, LinearRFDE
 
 
 def best_of(f, k=3):

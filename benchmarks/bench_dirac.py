@@ -13,9 +13,9 @@ import numpy as np
 import scipy.optimize
 import sympy as sp
 
-import derive
-import solvers
-from derive import models as M
+from dmech import derive
+from dmech import solvers
+from dmech.derive import models as M
 
 CASES = {
     "chaplygin_sled": (M.chaplygin_sled, [0.0, 0.0, 0.3], [np.cos(0.3), np.sin(0.3), 1.0]),

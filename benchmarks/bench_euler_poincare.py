@@ -32,8 +32,8 @@ import time
 import numpy as np
 from scipy.optimize import fsolve
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 def hat(w):
@@ -134,7 +134,7 @@ def main(steps: int = 20_000) -> None:
     print(f"underwater vehicle, discrete Euler–Poincaré (Cayley, left rule), h = {h}, Newton tol 1e-12")
     print(f"machine: {platform.processor() or platform.machine()}, python {sys.version.split()[0]}, "
           f"2 cores (shared); compile (cached or not) {t_build:.2f} s")
-    from solvers._functions import build_functions
+    from dmech.solvers._functions import build_functions
     fns = build_functions(eqs)
     print("  step work (CasADi instructions, load-independent): "
           + ", ".join(f"{k} {getattr(fns, k).n_instructions()}" for k in ("newton_residual", "jacobian", "invariants")))
@@ -164,7 +164,7 @@ MAP_CASES = {
 def _map_case(case: str) -> tuple[float, float]:
     """(CPU s, wall s) of one case in this process; see the module docstring for what is timed."""
     import sympy as sp
-    from derive._groups import hat3
+    from dmech.derive._groups import hat3
 
     def norm(v):
         return sp.sqrt(v[0]**2 + v[1]**2 + v[2]**2)

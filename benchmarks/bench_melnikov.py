@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from derive import models  # noqa: E402
-from solvers import melnikov  # noqa: E402
+from dmech.derive import models  # noqa: E402
+from dmech.solvers import melnikov  # noqa: E402
 
 
 def best(f, n=5):

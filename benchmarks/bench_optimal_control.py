@@ -102,7 +102,7 @@ def hermite_simpson(N: int, p=KELLY, repeats: int = 1) -> dict:
 
 def _collocation_matrices(degree: int):
     """Gauss–Legendre collocation on [0, 1] with tau_0 = 0 (``solvers.ocp.collocation_matrices``)."""
-    from solvers.ocp import collocation_matrices
+    from dmech.solvers.ocp import collocation_matrices
 
     return collocation_matrices(degree)
 
@@ -150,7 +150,7 @@ def gauss_collocation_reference(N: int, degree: int = 6, p=KELLY) -> dict:
 
     Returns the cost, Ipopt's status and the states (x, theta, x_dot, theta_dot) at t_k = k T/N.
     """
-    from solvers.ocp import collocation_reference
+    from dmech.solvers.ocp import collocation_reference
 
     ref = collocation_reference(lambda s, u: cart_pole_ode(s, u[0], p["m1"], p["m2"], p["l"], p["g"]),
                                 N=N, T=p["T"], initial=[0, 0, 0, 0], final=[p["d"], np.pi, 0, 0], n_u=1,
@@ -162,8 +162,8 @@ def gauss_collocation_reference(N: int, degree: int = 6, p=KELLY) -> dict:
 
 def dmech_dmoc(N: int, codegen: bool = False, p=KELLY) -> dict:
     """dmech: model -> derive.euler_lagrange -> TrajectoryProblem -> Ipopt (timed from the model)."""
-    import derive
-    import solvers
+    from dmech import derive
+    from dmech import solvers
 
     t_start = time.perf_counter()
     ex = derive.models.cart_pole()
@@ -196,8 +196,8 @@ class _Dmech:
     """dmech problems on one model, derived once per rule: midpoint DMOC, Galerkin gauss2/gauss3."""
 
     def __init__(self, p=KELLY):
-        import derive
-        import solvers
+        from dmech import derive
+        from dmech import solvers
 
         self.solvers, self.p = solvers, p
         self.ex = derive.models.cart_pole()

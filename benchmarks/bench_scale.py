@@ -20,8 +20,8 @@ import warnings
 
 import numpy as np
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 H = 0.01
 QUICK = "--quick" in sys.argv
@@ -52,7 +52,7 @@ def call_overhead(sim, params):
     arrays are views made on first access); one ctypes call of <name>_simulate_packed on a
     prepared buffer (exactly the C work of that run: initial state, 10 steps, output checks,
     plus the ctypes transit); and 10 x the per-step cost of a 10^5-step run."""
-    from solvers._batch_driver import HEADER
+    from dmech.solvers.native._batch_driver import HEADER
 
     kw = dict(q0=[1.0, 0.5], v0=[0.0, 0.0], h=H, params=params)
     for _ in range(200):

@@ -103,7 +103,7 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
 
     Examples
     --------
-    >>> import derive
+    >>> from dmech import derive
     >>> ex = derive.models.free_rigid_body()
     >>> step = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), "trapezoid")
     >>> eqs = derive.compose(step, derive.triple_jump(4), order=4)

@@ -327,7 +327,7 @@ def lagrange_dirac(model: Model, rule: "str | Rule" = "midpoint", variant: str =
 
     Examples
     --------
-    >>> import derive
+    >>> from dmech import derive
     >>> ex = derive.models.chaplygin_sled()
     >>> eqs = derive.lagrange_dirac(ex.model, "midpoint", variant="+")
     >>> eqs.state.names, eqs.unknowns.names

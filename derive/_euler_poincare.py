@@ -364,7 +364,7 @@ def euler_poincare(model: ReducedModel, tau: GroupMap, rule: "str | Rule" = "lef
 
     Examples
     --------
-    >>> import derive
+    >>> from dmech import derive
     >>> ex = derive.models.free_rigid_body()
     >>> eqs = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), rule="left")
     >>> eqs.unknowns.names, eqs.state.names

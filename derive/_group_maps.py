@@ -57,7 +57,7 @@ class GroupMap:
 
     Examples
     --------
-    >>> from derive._groups import SO3, hat3
+    >>> from ._groups import SO3, hat3
     >>> tau = cayley(SO3())
     >>> x = sp.Matrix(tau.xi)
     >>> sp.simplify(tau.dtau_inv(x) - (sp.eye(3) - hat3(x) / 2 + x * x.T / 4)) == sp.zeros(3, 3)
@@ -524,7 +524,7 @@ def group_map(G: MatrixGroup, tau, xi: Sequence[sp.Symbol] | None = None, *, nam
 
     Examples
     --------
-    >>> from derive._groups import SO2
+    >>> from ._groups import SO2
     >>> w = sp.Symbol("w")
     >>> tau = group_map(SO2(), sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]]), [w])
     >>> tau.dtau([0.3])

@@ -16,7 +16,7 @@ optimisation (DMOC).""")
 code("""import numpy as np, sympy as sp, matplotlib.pyplot as plt
 from sympy.physics.mechanics import (dynamicsymbols, ReferenceFrame, Point, RigidBody, inertia,
                                      Lagrangian, LagrangesMethod)
-import derive, solvers""")
+from dmech import derive, solvers""")
 md("""## 1. The arm
 
 A turntable turns by q1 about the vertical; the upper arm pitches by q2 about the turntable's x

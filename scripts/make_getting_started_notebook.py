@@ -9,7 +9,7 @@ md("""# Getting started with dmech
 A pendulum and a knife edge on an inclined plane: write the Lagrangian in sympy, derive the
 discrete equations, compile them to C, run, and check the results against exact facts.""")
 code("""import numpy as np, sympy as sp, matplotlib.pyplot as plt
-import derive, solvers""")
+from dmech import derive, solvers""")
 md("""## 1. The pendulum
 
 `coordinates` gives configuration symbols and their velocities; the model is validated when it is built.""")

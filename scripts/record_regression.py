@@ -15,8 +15,8 @@ from tests.regression_cases import CASES  # noqa: E402
 try:
     from dmech import derive, solvers  # noqa: E402
 except ImportError:
-    import derive  # noqa: E402
-    import solvers  # noqa: E402
+    from dmech import derive  # noqa: E402
+    from dmech import solvers  # noqa: E402
 
 out = {}
 for case in CASES:

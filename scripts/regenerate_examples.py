@@ -1,8 +1,8 @@
 """Regenerate the committed C examples in generated/examples/ (tests check they are current)."""
 from pathlib import Path
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = {"double_pendulum": lambda: derive.euler_lagrange(derive.models.double_pendulum().model, "midpoint")}

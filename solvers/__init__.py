@@ -17,29 +17,25 @@ Public API::
     solve_rfde, fundamental_matrix, voc_pointwise, voc_mp, characteristic_roots,
     stability, stability_chart        linear delay equations
 """
-from ._codegen import CompileError, Library, build_library, default_cache_dir, find_compiler, generate_c
-from ._functions import StepFunctions, build_functions
-from derive._errors import DmechError
+from dmech.derive._errors import DmechError
 
 from ._progress import AccuracyWarning, DmechWarning, FallbackWarning
-from ._simulate import Simulator, SolverError, Trajectory, compile, driver_source, export_c
+from ._functions import StepFunctions, build_functions
+from ._translate import TranslationError, Translator
+from .native import CompileError, Library, build_library, default_cache_dir, driver_source, find_compiler, generate_c
+from ._simulate import Simulator, SolverError, Trajectory, compile, export_c
 from ._batch import BatchTrajectory
 from ._sweep import sweep
-from ._translate import TranslationError, Translator
-from . import ocp
-from .ocp import DEFAULT_IPOPT_OPTIONS, OptimalControlSolution, OptimizationError, TrajectoryProblem, Transcription
-from ._lqr import LQRTracker, riccati, tracking_lqr
-from ._melnikov import (Check, FamilyEnd, MelnikovAnalysis, MelnikovError, PeriodicOrbit, Resonance,
-                        SubharmonicMelnikov, Verdict, melnikov)
-from ._rfde import (FundamentalMatrix, RFDEError, RFDESolution, RFDESolver, collocation, compile_rfde,
-                    fundamental_matrix, solve_rfde)
-from ._rfde_spectrum import (CharacteristicFunction, Spectrum, StabilityChart, characteristic_roots,
-                             lambert_roots, stability, stability_boundary, stability_chart)
-from ._rfde_voc import MpElement, mp_grid, segment, voc_mp, voc_pointwise
-from ._rfde_voc import MpGrid, riemann_partition  # analysis: issue 14
-from ._melnikov import FirstIntegralObstruction, HomoclinicMelnikov, ManifoldSplitting  # analysis: issue 14
-from ._rfde_spectrum import EquilibriumStability, linearised_stability  # analysis: issue 14
-from ._rfde_general import GeneralRFDESolution, breaking_points, solve_rfde_general  # analysis: issue 14
+from . import native, ocp, planar_hamiltonian, rfde
+from .ocp import (DEFAULT_IPOPT_OPTIONS, LQRTracker, OptimalControlSolution, OptimizationError, TrajectoryProblem,
+                  Transcription, riccati, tracking_lqr)
+from .planar_hamiltonian import (Check, FamilyEnd, FirstIntegralObstruction, HomoclinicMelnikov, ManifoldSplitting,
+                       MelnikovAnalysis, MelnikovError, PeriodicOrbit, Resonance, SubharmonicMelnikov, Verdict, melnikov)
+from .rfde import (CharacteristicFunction, EquilibriumStability, FundamentalMatrix, GeneralRFDESolution, MpElement,
+                   MpGrid, RFDEError, RFDESolution, RFDESolver, Spectrum, StabilityChart, breaking_points,
+                   characteristic_roots, collocation, compile_rfde, fundamental_matrix, lambert_roots,
+                   linearised_stability, mp_grid, riemann_partition, segment, solve_rfde, solve_rfde_general, stability,
+                   stability_boundary, stability_chart, voc_mp, voc_pointwise)
 
 __all__ = [
     "compile", "export_c", "Simulator", "Trajectory", "BatchTrajectory", "sweep", "SolverError", "CompileError",
@@ -47,7 +43,7 @@ __all__ = [
     "build_functions", "StepFunctions", "Translator", "build_library", "generate_c", "Library",
     "default_cache_dir", "find_compiler", "driver_source",
     "TrajectoryProblem", "OptimalControlSolution", "OptimizationError", "DEFAULT_IPOPT_OPTIONS", "Transcription",
-    "ocp",
+    "ocp", "native", "rfde",
     "tracking_lqr", "LQRTracker", "riccati",
     "melnikov", "MelnikovAnalysis", "MelnikovError", "Resonance", "SubharmonicMelnikov", "PeriodicOrbit",
     "Verdict", "Check", "FamilyEnd",
@@ -58,4 +54,4 @@ __all__ = [
 ]
 __all__ += ["MpGrid", "riemann_partition", "FirstIntegralObstruction", "HomoclinicMelnikov",
             "ManifoldSplitting", "EquilibriumStability", "linearised_stability",
-            "GeneralRFDESolution", "breaking_points", "solve_rfde_general"]  # analysis: issue 14
+            "GeneralRFDESolution", "breaking_points", "solve_rfde_general"]

@@ -29,7 +29,7 @@ import numpy as np
 from ._progress import AccuracyWarning, progress_bar, warn_once
 
 try:  # the driver's failure codes (NIT[k] = -code at a failed step), where the driver reports them
-    from ._driver import failure_reason as _failure_reason
+    from dmech.solvers.native._driver import failure_reason as _failure_reason
 except ImportError:
     _failure_reason = None
 from ._simulate import Trajectory, _floats

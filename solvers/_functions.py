@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import casadi as ca
 import sympy as sp
 
-from derive import DiscreteEquations
+from dmech.derive import DiscreteEquations
 
 from ._translate import Translator
 

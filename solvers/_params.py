@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import sympy as sp
 
-from derive import ModelError
+from dmech.derive import ModelError
 
 __all__ = ["ParamBinder", "bind_params", "real_array"]
 

@@ -19,17 +19,17 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from derive import DiscreteEquations
+from dmech.derive import DiscreteEquations
 
-from ._batch_driver import HEADER, batch_source
-from ._codegen import (DEFAULT_CFLAGS, CompileError, Library, build_library, build_sources, find_compiler,
+from dmech.solvers.native._batch_driver import HEADER, batch_source
+from dmech.solvers.native._codegen import (DEFAULT_CFLAGS, CompileError, Library, build_library, build_sources, find_compiler,
                        library_sources, open_library, warn_fallback)
-from ._driver import carry_size, driver_source, failure_reason
-from ._export import export_c, exported_functions, manifest
+from dmech.solvers.native._driver import carry_size, driver_source, failure_reason
+from dmech.solvers.native._export import export_c, exported_functions, manifest
 from ._progress import AccuracyWarning, progress_bar, warn_once
 from ._functions import StepFunctions, build_functions
 from ._params import ParamBinder, real_array as _floats   # _floats: the name _batch imports too
-from derive._errors import DmechError
+from dmech.derive._errors import DmechError
 
 __all__ = ["compile", "export_c", "Simulator", "Trajectory", "SolverError", "driver_source"]
 
@@ -1263,7 +1263,7 @@ def compile(eqs: DiscreteEquations, *, backend: str = "c", tol: float = 1e-12, m
 
     Examples
     --------
-    >>> import derive, solvers
+    >>> from dmech import derive, solvers
     >>> ex = derive.models.pendulum()
     >>> sim = solvers.compile(derive.euler_lagrange(ex.model), backend="vm")
     >>> traj = sim.run(q0=[0.5], v0=[0.0], h=0.01, steps=100, params=ex.params)

@@ -14,8 +14,8 @@ from typing import Iterable, Mapping
 
 import casadi as ca
 import sympy as sp
-from derive._discrete_lagrangian import unevaluated_derivative
-from derive._errors import DmechError, no_strings
+from dmech.derive._discrete_lagrangian import unevaluated_derivative
+from dmech.derive._errors import DmechError, no_strings
 
 __all__ = ["Translator", "TranslationError"]
 

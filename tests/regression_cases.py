@@ -131,5 +131,5 @@ def rfde(derive, solvers):
 
 CASES = [double_pendulum, pendulum_gauss2_store_every, knife_edge, chaplygin_dirac, underwater, triple_jump, batch,
          cart_pole_ocp, melnikov, rfde]
-#: cases whose results come from an iterative NLP solve: compared to 1e-12 relative, not bit for bit
-NLP_CASES = {"cart_pole_ocp"}
+
+

@@ -13,10 +13,10 @@ import pytest
 import sympy as sp
 from scipy.special import ellipkm1
 
-import derive
-import solvers
-from solvers import RFDEError
-from solvers._melnikov import MelnikovError
+from dmech import derive
+from dmech import solvers
+from dmech.solvers import RFDEError
+from dmech.solvers.planar_hamiltonian._analysis import MelnikovError
 
 
 def duffing_period(alpha):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 def _eqs(k: float):
@@ -63,7 +63,7 @@ import threading
 import numpy as np
 import pytest
 
-from solvers._codegen import CacheError, open_library
+from dmech.solvers.native._codegen import CacheError, open_library
 
 
 @pytest.fixture(scope="module")

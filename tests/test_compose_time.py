@@ -6,9 +6,9 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-import derive
-import solvers
-from derive import ModelError
+from dmech import derive
+from dmech import solvers
+from dmech.derive import ModelError
 from reference import fit_order
 
 T0 = 0.7   # a start time != 0: the sub-steps' times are offsets from t_k, not from 0

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 def test_pendulum_energy_bounded_without_drift_1e6_steps():

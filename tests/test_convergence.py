@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 from reference import fit_order, reference_solution
 
 CASES = [  # rule, expected order, step sizes

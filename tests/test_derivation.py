@@ -2,8 +2,8 @@
 import pytest
 import sympy as sp
 
-import derive
-from derive import get_rule
+from dmech import derive
+from dmech.derive import get_rule
 
 
 def hand_pendulum_residual(rule):

@@ -11,9 +11,9 @@ import scipy.integrate
 import scipy.linalg
 import sympy as sp
 
-import derive
-import solvers
-from derive import models as M
+from dmech import derive
+from dmech import solvers
+from dmech.derive import models as M
 
 H = 0.01
 

@@ -12,8 +12,8 @@ import pytest
 import sympy as sp
 from matplotlib.mathtext import MathTextParser
 
-import derive
-from derive._display import display_names, latex_rows, with_scripts
+from dmech import derive
+from dmech.derive._display import display_names, latex_rows, with_scripts
 
 M = derive.models
 PARSER = MathTextParser("path")
@@ -64,7 +64,7 @@ def _structure_ok(tex: str) -> None:
 
 @pytest.mark.parametrize("name,make", CASES, ids=[c[0] for c in CASES])
 def test_every_displayed_row_is_valid_latex(name, make):
-    from derive._display import _function_names
+    from dmech.derive._display import _function_names
 
     eqs = make()
     names = display_names(eqs)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
-from derive import ModelError
+from dmech import derive
+from dmech import solvers
+from dmech.derive import ModelError
 
 
 def test_model_reports_every_problem_at_once():
@@ -123,8 +123,8 @@ def test_singular_newton_system_is_a_clear_error(backend):
 
 
 def test_no_compiler(monkeypatch):
-    import solvers._codegen as cg
-    import solvers._simulate as simmod
+    import dmech.solvers.native._codegen as cg
+    import dmech.solvers._simulate as simmod
 
     monkeypatch.setattr(cg, "find_compiler", lambda: None)
     monkeypatch.setattr(simmod, "find_compiler", lambda: None)

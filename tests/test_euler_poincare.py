@@ -9,10 +9,10 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-import derive
-import solvers
-from derive import ModelError
-from derive._groups import hat3
+from dmech import derive
+from dmech import solvers
+from dmech.derive import ModelError
+from dmech.derive._groups import hat3
 
 
 def test_underwater_vehicle_equals_printed_equations():

@@ -7,8 +7,8 @@ import subprocess
 import numpy as np
 import pytest
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 @pytest.fixture(scope="module")

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
-from derive import ModelError
-from derive import models as M
-from derive._groups import hat3
+from dmech import derive
+from dmech import solvers
+from dmech.derive import ModelError
+from dmech.derive import models as M
+from dmech.derive._groups import hat3
 
 GROUPS = {"SO2": derive.SO2, "SO3": derive.SO3, "SE2": derive.SE2, "SE3": derive.SE3,
           "R2": lambda: derive.Rn(2), "SO3xR3": lambda: derive.product(derive.SO3(), derive.Rn(3))}
@@ -117,7 +117,7 @@ def test_cayley_se3_matches_kobilarov_marsden():
     km = sp.Matrix(sp.BlockMatrix([[A + w * w.T / 4, sp.zeros(3, 3)], [-A * hat3(v) / 2, A]]).as_explicit())
     assert (tau.dtau_inv(x) - km).applyfunc(sp.expand) == sp.zeros(6, 6)
     rng = random.Random(5)
-    from derive._group_maps import derive_dtau
+    from dmech.derive._group_maps import derive_dtau
     for _ in range(2):
         pt = dict(zip(tau.xi, _rand_rational(rng, 6)))
         dtau = derive_dtau(G, tau.tau_matrix, tau.xi, at=pt).applyfunc(sp.nsimplify)
@@ -173,7 +173,7 @@ def test_exp_is_finite_at_zero_in_generated_code(name):
     G = GROUPS[name]()
     tau = derive.expmap(G)
     x = ca.SX.sym("x", G.dim)
-    from solvers import Translator
+    from dmech.solvers import Translator
     T = Translator({s: x[i] for i, s in enumerate(tau.xi)})
     out = ca.vertcat(T(list(tau.tau_matrix)), T(list(tau.dtau_inv_matrix)))
     f = ca.Function("f", [x], [out, ca.jacobian(out, x)])

@@ -9,8 +9,8 @@ from scipy.integrate import solve_ivp
 from sympy.physics.mechanics import (LagrangesMethod, Lagrangian, Particle, Point, ReferenceFrame, RigidBody,
                                      dynamicsymbols, inertia)
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 def double_pendulum_mechanics():

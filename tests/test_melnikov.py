@@ -15,9 +15,9 @@ import sympy as sp
 from scipy.optimize import brentq
 from scipy.special import ellipe, ellipk, iv
 
-import solvers
-from solvers._melnikov_tail import accumulation_verdict
-from derive import ModelError, PlanarHamiltonian, models
+from dmech import solvers
+from dmech.solvers.planar_hamiltonian._tail import accumulation_verdict
+from dmech.derive import ModelError, PlanarHamiltonian, models
 
 GAMMA, DELTA, NU = 0.1, 0.01, 2.0
 

@@ -6,8 +6,8 @@ import warnings
 import pytest
 import sympy as sp
 
-import derive
-from derive import ModelError
+from dmech import derive
+from dmech.derive import ModelError
 
 
 def _model(L, params=(), q=None, v=None, **kw):
@@ -106,7 +106,7 @@ def test_names_casadi_refuses_are_refused_by_every_model(name):
         with pytest.raises(ModelError, match="must start with an ASCII letter"):
             dataclasses.replace(model, name=name)
     # a group map's name names its generated functions too (it had isidentifier() only)
-    from derive._groups import SO2
+    from dmech.derive._groups import SO2
 
     w = sp.Symbol("w")
     rotation = sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]])
@@ -117,7 +117,7 @@ def test_names_casadi_refuses_are_refused_by_every_model(name):
 def test_name_rule_agrees_with_casadi():
     import casadi as ca
 
-    from derive._errors import MAX_NAME_LENGTH, RESERVED_NAMES, name_problem
+    from dmech.derive._errors import MAX_NAME_LENGTH, RESERVED_NAMES, name_problem
 
     names = [*BAD_NAMES, "pend", "p", "P1", "a_b_c", "x2_y3", "double_pendulum", "Jac", "NULL", "jac_x",
              "x" * MAX_NAME_LENGTH, "x" * (MAX_NAME_LENGTH + 1), "", "a b", "a.b", "é"]

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
-from solvers._codegen import DEFAULT_CFLAGS
-from solvers._simulate import _build
-from derive.models import nonholonomic as NH
+from dmech import derive
+from dmech import solvers
+from dmech.solvers.native._codegen import DEFAULT_CFLAGS
+from dmech.solvers._simulate import _build
+from dmech.derive.models import nonholonomic as NH
 from reference import reference_solution
 
 
@@ -114,9 +114,9 @@ def test_units_compile_with_their_own_flags_and_rebuild_identically(tmp_path):
     """Every generated function is its own translation unit with its own flags (recorded in the
     manifest and part of the cache key); rebuilding from the entry's sources (what unpickling
     on another machine does) reproduces the same content hash."""
-    from solvers._codegen import build_sources, library_sources
+    from dmech.solvers.native._codegen import build_sources, library_sources
 
-    from solvers._simulate import UNITS_MIN_OPS
+    from dmech.solvers._simulate import UNITS_MIN_OPS
 
     small = solvers.compile(derive.euler_lagrange(derive.models.double_pendulum().model), directory=tmp_path)
     assert len(small.library.manifest["sources"]) == 3           # all functions, driver, batch loop
@@ -140,8 +140,8 @@ def test_translated_partial_sums_are_shared():
     term-by-term translation made L's graph, and every derivative CasADi takes of it, grow as
     n^2; the translator builds each sum on the largest contained sum it already has: linear."""
     import casadi as ca
-    from derive._equations import NamedFunction
-    from solvers._translate import Translator
+    from dmech.derive._equations import NamedFunction
+    from dmech.solvers._translate import Translator
 
     ops = {}
     for n in (10, 20):
@@ -165,7 +165,7 @@ def test_deep_expression_translates_without_touching_the_recursion_limit(monkeyp
     import sys
 
     import casadi as ca
-    from solvers._translate import Translator
+    from dmech.solvers._translate import Translator
 
     x = sp.Symbol("x")
     e, want, x0 = x, 0.3, 0.3
@@ -184,7 +184,7 @@ def test_deep_expression_translates_without_touching_the_recursion_limit(monkeyp
 def test_gauss_legendre_constants_are_the_derived_ones():
     """The tabulated Gauss nodes and weights are the roots of the shifted Legendre polynomials
     and the integrals of their Lagrange basis, as sympy derives them."""
-    from derive._rules import derived_gauss_legendre, gauss_legendre
+    from dmech.derive._rules import derived_gauss_legendre, gauss_legendre
 
     for s in (1, 2, 3):
         rule = gauss_legendre(s)
@@ -332,7 +332,7 @@ def test_model_named_like_a_predefined_macro_compiles(name, tmp_path):
     Every <name>_<suffix> is now a #define of its own (solvers._driver.DRIVER_FUNCTIONS)."""
     import re
 
-    from solvers._driver import DRIVER_FUNCTIONS, driver_template
+    from dmech.solvers.native._driver import DRIVER_FUNCTIONS, driver_template
 
     used = set(re.findall(r"DMECH_FN\((\w+)\)", driver_template())) - {"suffix"}
     assert used == set(DRIVER_FUNCTIONS)

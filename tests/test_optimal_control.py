@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 from benchmarks.bench_optimal_control import KELLY, legendre_collocation
-from derive.models.optimal_control import steered_knife_edge
+from dmech.derive.models.optimal_control import steered_knife_edge
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 from benchmarks.bench_optimal_control import KELLY, gauss_collocation_reference
 
 GRID = np.linspace(0.0, 2.0, 11)      # t = 0, 0.2, ..., 2: mesh nodes of every N used here

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-import derive
-import solvers
-from derive.models.optimal_control import satellite, thrusted_underwater_vehicle
+from dmech import derive
+from dmech import solvers
+from dmech.derive.models.optimal_control import satellite, thrusted_underwater_vehicle
 
 
 def rot(axis, angle):

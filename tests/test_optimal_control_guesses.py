@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_refining_on_a_lie_group_keeps_the_group_and_saves_iterations():
     """Satellite on SO(3): the resampled guess re-derives R_k by the Cayley update from the
     interpolated algebra velocities, so it stays on SO(3); seeded, N = 32 converges in fewer
     iterations than from the straight-line guess, to the same optimum."""
-    from derive.models.optimal_control import satellite
+    from dmech.derive.models.optimal_control import satellite
 
     ex = satellite()
     eqs = derive.euler_poincare(ex.model, derive.cayley(ex.model.group), rule="trapezoid")

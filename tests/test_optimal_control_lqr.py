@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 from benchmarks.bench_optimal_control import KELLY
 
 
@@ -111,7 +111,7 @@ def test_reference_and_initial_data_are_checked(setup):
                                    ).solve(ex.params)
     with pytest.raises(ValueError, match=r"inputs have sizes \{'u': 2\}.*GalerkinDMOC\(model, rule\)\.equations"):
         solvers.tracking_lqr(sim, g2, Q=np.ones(4), R=[0.1])
-    from derive.models.optimal_control import satellite
+    from dmech.derive.models.optimal_control import satellite
 
     sx = satellite()
     geqs = derive.euler_poincare(sx.model, derive.cayley(sx.model.group), rule="trapezoid")

@@ -8,9 +8,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-import derive
-import solvers
-from solvers.ocp import collocation_matrices, collocation_reference
+from dmech import derive
+from dmech import solvers
+from dmech.solvers.ocp import collocation_matrices, collocation_reference
 
 
 def test_double_integrator_minimum_energy_is_the_closed_form():

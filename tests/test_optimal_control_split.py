@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +145,8 @@ def test_default_ipopt_options_exported_and_not_shared(cart):
 _THREADS_SCRIPT = r"""
 import sys, threading
 sys.path.insert(0, {root!r})
-import numpy as np, derive, solvers
+import numpy as np
+from dmech import derive, solvers
 ex = derive.models.cart_pole(); eqs = derive.euler_lagrange(ex.model, "midpoint"); (u,) = eqs.inputs["u"]
 pb = solvers.TrajectoryProblem(eqs, N=20, T=2.0, running_cost=u**2, initial={{"q": [0, 0], "v": [0, 0]}},
                                final={{"q": [1, np.pi], "v": [0, 0]}}, bounds={{u: (-20, 20)}})

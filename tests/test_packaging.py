@@ -96,7 +96,7 @@ print(json.dumps({"derive": derive.__file__, "solvers": solvers.__file__,
 @pytest.mark.slow
 def test_demo_entry_points_run_from_the_installed_wheel(installed):
     python, bindir, env, work, _ = installed
-    import solvers  # the quick start checked the fresh per-user cache; reuse this user's (warm) one here
+    from dmech import solvers  # the quick start checked the fresh per-user cache; reuse this user's (warm) one here
 
     env = env | {"DMECH_CACHE": str(solvers.default_cache_dir())}
     out = _run([python, "-m", "solvers.demo", work / "out", "--section", "core"], env, work)
@@ -135,7 +135,7 @@ def test_rk8_tableau_is_dop853_of_order_8():
     import numpy as np
     from scipy.integrate._ivp import dop853_coefficients as dop  # only here, as the reference
 
-    from solvers._rk8 import rk8_tableau
+    from dmech.solvers.planar_hamiltonian._rk8 import rk8_tableau
 
     A, b, c = rk8_tableau()
     assert np.array_equal(A, dop.A[:12, :12]) and np.array_equal(b, dop.B) and np.array_equal(c, dop.C[:12])

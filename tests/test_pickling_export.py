@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
-from derive.models import optimal_control
+from dmech import derive
+from dmech import solvers
+from dmech.derive.models import optimal_control
 
 needs_make = pytest.mark.skipif(shutil.which("make") is None or solvers.find_compiler() is None,
                                 reason="needs make and a C compiler")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 def _renamed(symbols, names):
@@ -364,7 +364,7 @@ def test_store_every_keeps_every_kth_step_exactly(tiny_c):
 def test_store_every_invariants_across_chunks_that_do_not_align(tiny_c, monkeypatch):
     """The driver evaluates the invariants at the kept steps only (<name>_run_every, phase
     (-g) % k at a chunk starting at step g): chunks of 7 steps against k = 10 keep them exact."""
-    import solvers._simulate as S
+    import dmech.solvers._simulate as S
 
     args = dict(q0=[1.0], v0=[0.0], h=0.01, steps=700, params={"c": 1.0})
     full = tiny_c.run(**args)
@@ -443,7 +443,7 @@ def test_build_folder_of_a_killed_compile_is_cleaned_up(tmp_path):
 def test_huge_finite_parameters_are_bound():
     """Finite values near the largest double are legal; the finiteness check summed them
     (math.fsum raised OverflowError for 1e308 + 1e308)."""
-    from solvers._params import ParamBinder
+    from dmech.solvers._params import ParamBinder
     a, b = sp.symbols("a b")
     binder = ParamBinder((a, b), "test")
     assert binder.vector({a: 1e308, b: 1e308}).tolist() == [1e308, 1e308]
@@ -472,7 +472,7 @@ def test_long_run_in_chunks_equals_one_call(rule, links):
 def test_kept_newton_factors_reach_the_same_solution(tmp_path):
     """Keeping the Newton matrix's factors across steps changes the iterates, not the solution:
     a 10-link chain agrees with fresh factors at every step to the tolerance's level."""
-    from solvers._simulate import Simulator, _build
+    from dmech.solvers._simulate import Simulator, _build
     ex = derive.models.pendulum_chain(10)
     eqs = derive.euler_lagrange(ex.model, "midpoint")
     runs = []
@@ -494,9 +494,9 @@ def test_strings_reach_no_sympify_through_any_public_entry(tmp_path):
     compose, Rule, the RFDE helpers taking values, Translator, Blocks, a model helper."""
     import dataclasses
 
-    from derive._rfde import method_of_steps
-    from derive.models.nonholonomic import lotka_volterra_hamiltonian
-    from derive.models.delay import negative_feedback
+    from dmech.derive._rfde import method_of_steps
+    from dmech.derive.models.nonholonomic import lotka_volterra_hamiltonian
+    from dmech.derive.models.delay import negative_feedback
 
     marker = tmp_path / "pwned"
     C = f"__import__('pathlib').Path({str(marker)!r}).write_text('x') or 1"

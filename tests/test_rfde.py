@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import sympy as sp
 
-import derive
-import solvers
-from derive import History, LinearRFDE, ModelError, method_of_steps
-from derive.models import delayed_oscillator, hayes, negative_feedback, step_history
+from dmech import derive
+from dmech import solvers
+from dmech.derive import History, LinearRFDE, ModelError, method_of_steps
+from dmech.derive.models import delayed_oscillator, hayes, negative_feedback, step_history
 
 a, b, t, th = sp.symbols("a b t theta", real=True)
 

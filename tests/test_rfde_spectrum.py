@@ -4,10 +4,10 @@ import pytest
 import sympy as sp
 from scipy.optimize import brentq
 
-import derive
-import solvers
-from derive import ModelError
-from derive.models import delayed_oscillator, hayes, negative_feedback
+from dmech import derive
+from dmech import solvers
+from dmech.derive import ModelError
+from dmech.derive.models import delayed_oscillator, hayes, negative_feedback
 
 a, b, c, k = sp.symbols("a b c k", real=True)
 
@@ -150,7 +150,7 @@ def test_bogdanov_takens_point_of_hayes():
 
 # -- nonlinear equations: linearised stability (issue 14.7) --------------------------------------
 def test_hutchinson_linearised_stability_loses_stability_at_r_tau_pi_over_2():
-    from derive.models import hutchinson
+    from dmech.derive.models import hutchinson
     ex = hutchinson()
     r, tau, K = ex.model.params
     lin = ex.model.linearisation([K])          # derived symbolically: y' = -r y(t - tau)
@@ -168,8 +168,8 @@ def test_hutchinson_linearised_stability_loses_stability_at_r_tau_pi_over_2():
 
 
 def test_nonlinear_rfde_bad_input():
-    from derive import NonlinearRFDE
-    from derive.models import hutchinson
+    from dmech.derive import NonlinearRFDE
+    from dmech.derive.models import hutchinson
     ex = hutchinson()
     with pytest.raises(ModelError, match=r"no real isolated solution in the box \[\(3, 5\)\]"):
         solvers.linearised_stability(ex.model, ex.params, box=[(3, 5)])
@@ -188,7 +188,7 @@ def test_nonlinear_rfde_bad_input():
 def test_params_keyword_and_deprecated_values_alias():
     """Issue 15.4: params= everywhere; values= still works for one release with a DeprecationWarning."""
     import warnings
-    from derive.models import hutchinson
+    from dmech.derive.models import hutchinson
     ex = hutchinson()
     r, tau, K = ex.model.params
     vals = {r: 1.0, tau: 1.5, K: 2.0}

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-import solvers
-from derive import method_of_steps
-from derive.models import delayed_oscillator, hayes, negative_feedback
+from dmech import solvers
+from dmech.derive import method_of_steps
+from dmech.derive.models import delayed_oscillator, hayes, negative_feedback
 
 
 @pytest.mark.parametrize("make", [hayes, negative_feedback, delayed_oscillator])

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 H, STEPS = 0.02, 120
 
@@ -334,7 +334,7 @@ def test_sweep_from_an_unguarded_script_says_why_its_workers_died(tmp_path):
     script.write_text(textwrap.dedent(f"""
         import sys, warnings
         sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r})
-        import solvers
+        from dmech import solvers
 
         def work(a):
             return a * 2.0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 distributed = pytest.importorskip("distributed")
 

@@ -8,8 +8,8 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 from reference import fit_order
 
 

@@ -5,8 +5,8 @@ import warnings
 
 import pytest
 
-import derive
-import solvers
+from dmech import derive
+from dmech import solvers
 
 
 def test_round_off_warning_once_per_simulator_and_filterable():

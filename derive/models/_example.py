@@ -4,7 +4,7 @@ from typing import NamedTuple
 
 import sympy as sp
 
-from .._model import Model
+from dmech.derive._model import Model
 
 
 class Example(NamedTuple):

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import sympy as sp
 
-from .._rfde import History, LinearRFDE
+from dmech.derive._rfde import History, LinearRFDE
 
 __all__ = ["DelayExample", "negative_feedback", "hayes", "delayed_oscillator", "step_history", "NonlinearExample",
            "hutchinson"]
@@ -114,7 +114,7 @@ def hutchinson() -> NonlinearExample:
     Equilibria 0 (unstable: lambda = r) and K; the linearisation at K is y' = -r y(t - tau),
     asymptotically stable iff r tau < pi/2 (a Hopf bifurcation at r tau = pi/2).
     """
-    from .._rfde import NonlinearRFDE
+    from dmech.derive._rfde import NonlinearRFDE
 
     u, ud = sp.symbols("u u_tau", real=True)
     r, tau, K = sp.symbols("r tau K", positive=True)

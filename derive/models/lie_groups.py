@@ -9,8 +9,8 @@ from functools import partial
 
 import sympy as sp
 
-from .._euler_poincare import Advected, ReducedModel, Shape
-from .._groups import SE2, SE3, SO3, hat3, representation
+from dmech.derive._euler_poincare import Advected, ReducedModel, Shape
+from dmech.derive._groups import SE2, SE3, SO3, hat3, representation
 from ._example import Example
 
 __all__ = ["free_rigid_body", "heavy_top", "underwater_vehicle", "planar_body_in_fluid", "rigid_body_se3"]

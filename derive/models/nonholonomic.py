@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .._errors import no_strings
-from .._model import Model, coordinates
+from dmech.derive._errors import no_strings
+from dmech.derive._model import Model, coordinates
 from ._example import Example
 
 __all__ = ["chaplygin_sled", "rolling_disk", "nonholonomic_particle", "lc_circuit", "lc_two_loops",

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .._model import Model, coordinates, inputs
+from dmech.derive._model import Model, coordinates, inputs
 from ._example import Example
 
 __all__ = ["steered_knife_edge", "satellite", "thrusted_underwater_vehicle"]
@@ -33,8 +33,8 @@ def satellite() -> Example:
 
     Example values J = (1, 2, 3) (the free rigid body's).
     """
-    from .._euler_poincare import ReducedModel
-    from .._groups import SO3
+    from dmech.derive._euler_poincare import ReducedModel
+    from dmech.derive._groups import SO3
 
     G = SO3()
     w = tuple(sp.symbols("omega1:4", real=True))

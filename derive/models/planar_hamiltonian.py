@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import sympy as sp
 
-from .._melnikov import PlanarHamiltonian
+from dmech.derive._melnikov import PlanarHamiltonian
 
 __all__ = ["MelnikovExample", "duffing_well", "forced_pendulum", "damped_potential", "harmonic_oscillator",
            "hamiltonian_perturbation"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .._model import Model, coordinates
+from dmech.derive._model import Model, coordinates
 from ._example import Example
 
 __all__ = ["driven_pendulum", "kapitza_pendulum", "moving_pivot_pendulum", "turned_blade"]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .._model import Model, coordinates, inputs
+from dmech.derive._model import Model, coordinates, inputs
 from ._example import Example
 
 __all__ = ["pendulum", "double_pendulum", "pendulum_chain", "spherical_pendulum", "knife_edge", "cart_pole"]

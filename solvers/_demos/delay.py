@@ -13,9 +13,9 @@ ORDER = 70
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    import solvers
-    from derive import method_of_steps
-    from derive.models import delayed_oscillator, hayes, negative_feedback
+    from dmech import solvers
+    from dmech.derive import method_of_steps
+    from dmech.derive.models import delayed_oscillator, hayes, negative_feedback
 
     lines = []
     ex = negative_feedback()
@@ -80,8 +80,8 @@ def run(outdir: Path) -> list[str]:
     # 4. issue 14: multiple roots, incommensurate delays, a nonlinear equation
     import sympy as sp
 
-    from derive import History, LinearRFDE
-    from derive.models import hutchinson
+    from dmech.derive import History, LinearRFDE
+    from dmech.derive.models import hutchinson
     spec = solvers.characteristic_roots(hy.model, {pa: -2.0, pb: -np.exp(-3.0)}, count=3)
     lines.append(f"Hayes a = -2, b = -e^-3: rightmost root {spec.roots[0].real:+.15f} with multiplicity "
                  f"{spec.multiplicities[0]} (exact: -3, double)")

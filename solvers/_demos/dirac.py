@@ -12,9 +12,9 @@ ORDER = 30
 
 
 def run(outdir: Path) -> list[str]:
-    import derive
-    import solvers
-    from derive import models as M
+    from dmech import derive
+    from dmech import solvers
+    from dmech.derive import models as M
 
     lines: list[str] = []
     h, steps = 0.01, 100_000

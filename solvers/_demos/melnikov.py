@@ -15,8 +15,8 @@ def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
     from scipy.special import ellipk
 
-    from derive import models
-    from solvers import melnikov
+    from dmech.derive import models
+    from dmech.solvers import melnikov
 
     ex = models.duffing_well()
     t0 = time.perf_counter()

@@ -13,8 +13,8 @@ ORDER = 40
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    import derive
-    import solvers
+    from dmech import derive
+    from dmech import solvers
 
     t0 = time.perf_counter()
     ex = derive.models.cart_pole()

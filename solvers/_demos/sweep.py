@@ -30,8 +30,8 @@ def run(outdir: Path) -> list[str]:
     if missing:
         return [f"skipped: needs {', '.join(missing)} (pip install 'dmech[scale]')"]
 
-    import derive
-    import solvers
+    from dmech import derive
+    from dmech import solvers
 
     ex = derive.models.double_pendulum()
     # tol 1e-11: above the residual's round-off floor for every start of the map (no warnings)

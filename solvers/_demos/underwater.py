@@ -13,8 +13,8 @@ ORDER = 20
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    import derive
-    import solvers
+    from dmech import derive
+    from dmech import solvers
 
     lines = []
     ex = derive.models.underwater_vehicle()

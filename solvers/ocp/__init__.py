@@ -12,10 +12,12 @@ Modules, imported one way (no cycles):
 ``_reference``      :func:`collocation_reference`: an independent continuous-time reference
                     (Gauss–Legendre collocation of a hand-written ODE), to check a DMOC against
 ``_problem``        the :class:`TrajectoryProblem` façade
+``_lqr``            :func:`tracking_lqr`: a time-varying discrete LQR around an optimum
 
 A user-defined transcription subclasses :class:`Transcription` and is passed as
 ``TrajectoryProblem(eqs, ..., transcription=MyTranscription())``; see docs/optimal_control.md.
 """
+from ._lqr import LQRTracker, riccati, tracking_lqr
 from ._galerkin import GALERKIN_RULES, GalerkinDMOC, galerkin_equations
 from ._nlp import NLP, NLPBuilder, SolveResult
 from ._problem import DEFAULT_IPOPT_OPTIONS, TRANSCRIPTIONS, TrajectoryProblem
@@ -25,7 +27,7 @@ from ._spec import ProblemSpec, StepSymbols, WaistStructure, waist_structure
 from ._transcription import (Outputs, PositionDMOC, StateUnknowns, Transcription, WaistTranscription,
                              residual_and_update)
 
-__all__ = ["TrajectoryProblem", "OptimalControlSolution", "OptimizationError", "DEFAULT_IPOPT_OPTIONS",
+__all__ = ["tracking_lqr", "LQRTracker", "riccati", "TrajectoryProblem", "OptimalControlSolution", "OptimizationError", "DEFAULT_IPOPT_OPTIONS",
            "TRANSCRIPTIONS", "Transcription", "GalerkinDMOC", "galerkin_equations", "GALERKIN_RULES", "WaistTranscription", "PositionDMOC", "StateUnknowns", "Outputs",
            "ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "NLPBuilder", "NLP", "SolveResult",
            "residual_and_update",

@@ -29,10 +29,10 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from derive import DiscreteEquations, Model, ModelError, discrete_lagrangian, euler_lagrange, get_rule
-from derive._equations import Blocks
+from dmech.derive import DiscreteEquations, Model, ModelError, discrete_lagrangian, euler_lagrange, get_rule
+from dmech.derive._equations import Blocks
 
-from .._translate import Translator
+from dmech.solvers._translate import Translator
 from ._spec import ProblemSpec, StepSymbols
 from ._transcription import PositionDMOC, block_offsets, clock_time
 

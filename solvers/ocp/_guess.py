@@ -15,10 +15,10 @@ import re
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from derive import DiscreteEquations
+from dmech.derive import DiscreteEquations
 
-from .._functions import StepFunctions
-from .._simulate import Trajectory
+from dmech.solvers._functions import StepFunctions
+from dmech.solvers._simulate import Trajectory
 from ._result import OptimalControlSolution
 from ._spec import velocity_pairs, waist_structure
 from ._transcription import block_offsets

@@ -15,7 +15,7 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from .._codegen import build_library
+from dmech.solvers.native._codegen import build_library
 
 __all__ = ["NLPBuilder", "NLP", "SolveResult"]
 

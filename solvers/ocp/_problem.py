@@ -16,11 +16,11 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from derive import DiscreteEquations, Model
+from dmech.derive import DiscreteEquations, Model
 
-from .._functions import StepFunctions, build_functions
-from .._params import ParamBinder, real_array
-from .._simulate import Simulator, SolverError, Trajectory
+from dmech.solvers._functions import StepFunctions, build_functions
+from dmech.solvers._params import ParamBinder, real_array
+from dmech.solvers._simulate import Simulator, SolverError, Trajectory
 from ._galerkin import GalerkinDMOC
 from ._nlp import NLP, NLPBuilder
 from ._result import OptimalControlSolution, OptimizationError, Refinement
@@ -103,7 +103,8 @@ class TrajectoryProblem:
 
     Examples
     --------
-    >>> import numpy as np, derive, solvers
+    >>> import numpy as np
+    >>> from dmech import derive, solvers
     >>> ex = derive.models.cart_pole()
     >>> eqs = derive.euler_lagrange(ex.model, "midpoint")
     >>> (u,) = eqs.inputs["u"]; x = ex.model.q[0]
@@ -334,7 +335,7 @@ class TrajectoryProblem:
     def _simulator(self, tol) -> Simulator:
         """The simulator of a 'simulate' guess: ``solvers.compile`` with the backend a user's
         ``run`` gets (C when a compiler is found, else the VM), cached per tolerance."""
-        from .._simulate import compile as compile_sim
+        from dmech.solvers._simulate import compile as compile_sim
         tol = 1e-12 if tol is None else float(tol)
         cache = self.__dict__.setdefault("_simulators", {})
         if tol not in cache:

@@ -156,7 +156,7 @@ def collocation_reference(ode: Callable, *, N: int, T: float, initial: Sequence[
     Minimum-energy transfer of a double integrator from rest at 0 to rest at 1 in T = 1: the
     optimum is u(t) = 6 - 12 t with cost 12 (Pontryagin).
 
-    >>> import solvers
+    >>> from dmech import solvers
     >>> ref = solvers.ocp.collocation_reference(lambda x, u: [x[1], u[0]], N=4, T=1.0,
     ...     initial=[0, 0], final=[1, 0], n_u=1, degree=3)
     >>> ref.success, round(ref.cost, 10)

@@ -5,9 +5,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from derive._errors import DmechError
+from dmech.derive._errors import DmechError
 
-from .._simulate import Trajectory
+from dmech.solvers._simulate import Trajectory
 
 __all__ = ["OptimalControlSolution", "OptimizationError", "Refinement"]
 

@@ -16,11 +16,11 @@ from typing import Mapping, Sequence
 import numpy as np
 import sympy as sp
 
-from derive import DiscreteEquations
-from derive._errors import no_strings
-from derive._time import CLOCK_BLOCK, TIME_BLOCK
+from dmech.derive import DiscreteEquations
+from dmech.derive._errors import no_strings
+from dmech.derive._time import CLOCK_BLOCK, TIME_BLOCK
 
-from .._params import real_array
+from dmech.solvers._params import real_array
 
 __all__ = ["ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "bounds_pair"]
 

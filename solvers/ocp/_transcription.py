@@ -46,14 +46,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from derive import DiscreteEquations
+from dmech.derive import DiscreteEquations
 
-from .._functions import StepFunctions
-from .._translate import Translator
+from dmech.solvers._functions import StepFunctions
+from dmech.solvers._translate import Translator
 from ._nlp import NLPBuilder
 from ._spec import ProblemSpec, StepSymbols, velocity_pairs, waist_structure
-from derive._groups import ORIENTATION_CHECK
-from derive._time import TIME_BLOCK
+from dmech.derive._groups import ORIENTATION_CHECK
+from dmech.derive._time import TIME_BLOCK
 
 __all__ = ["Transcription", "Outputs", "WaistTranscription", "PositionDMOC", "StateUnknowns",
            "waist_symbols", "block_offsets", "residual_and_update"]

@@ -31,9 +31,9 @@ from typing import Mapping, Sequence
 import casadi as ca
 import platformdirs
 from filelock import FileLock
-from derive._errors import DmechError
+from dmech.derive._errors import DmechError
 
-from ._progress import FallbackWarning
+from dmech.solvers._progress import FallbackWarning
 
 __all__ = ["CompileError", "CacheError", "Library", "build_library", "build_sources", "library_sources",
            "open_library", "check_cache_dir",

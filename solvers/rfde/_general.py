@@ -32,13 +32,13 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from derive._errors import no_strings
-from derive._model import ModelError
-from derive._rfde import History, LinearRFDE, breakpoints
+from dmech.derive._errors import no_strings
+from dmech.derive._model import ModelError
+from dmech.derive._rfde import History, LinearRFDE, breakpoints
 
-from ._codegen import build_library
-from ._params import real_array
-from ._rfde import RFDEError, _bind, _history_functions, _history_values, collocation
+from dmech.solvers.native._codegen import build_library
+from dmech.solvers._params import real_array
+from ._solver import RFDEError, _bind, _history_functions, _history_values, collocation
 
 __all__ = ["solve_rfde_general", "GeneralRFDESolution", "breaking_points"]
 

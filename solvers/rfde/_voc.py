@@ -15,11 +15,11 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from derive._model import ModelError
-from derive._rfde import History, LinearRFDE
+from dmech.derive._model import ModelError
+from dmech.derive._rfde import History, LinearRFDE
 
-from ._params import real_array
-from ._rfde import FundamentalMatrix, RFDESolution, _bind, compile_rfde
+from dmech.solvers._params import real_array
+from ._solver import FundamentalMatrix, RFDESolution, _bind, compile_rfde
 
 __all__ = ["MpElement", "MpGrid", "riemann_partition", "mp_grid", "segment", "forcing_function", "voc_pointwise", "voc_mp"]
 
@@ -189,7 +189,7 @@ def riemann_partition(model: LinearRFDE, t: float, partitions: int, params: Mapp
     values, _ = _bind(model, params)
     cuts = [0.0, float(t)]
     if align:
-        from derive._rfde import breakpoints
+        from dmech.derive._rfde import breakpoints
         cuts += [float(c) for e in model.forcing.subs(values) for c in breakpoints(e, model.t)
                  if c.is_number and 0 < float(c) < t]
     cuts = np.unique(cuts)

@@ -27,8 +27,8 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from ._progress import progress
-from ._translate import Translator
+from dmech.solvers._progress import progress
+from dmech.solvers._translate import Translator
 
 __all__ = ["phi_modes", "tail_fourier", "tail_coefficient", "accumulation_verdict"]
 
@@ -109,7 +109,7 @@ def tail_coefficient(A, resonance, k: int = 1) -> tuple[complex, float]:
     c_{km} = k m phi_{km} P_{kl}: a Fourier coefficient of phi times one of grad H . a along the orbit;
     returns (value, error estimate).
     """
-    from ._melnikov import MelnikovError
+    from ._analysis import MelnikovError
 
     tail, how = _theta_tail(A)
     z = resonance
@@ -128,7 +128,7 @@ def tail_coefficient(A, resonance, k: int = 1) -> tuple[complex, float]:
 def accumulation_verdict(A, hyp: dict, ev: list, how_inf: str, m_max: int = 12, per_m: int = 3,
                          verbose: bool = False):
     """The verdict for g with infinitely many theta-modes (see the module docstring); returns a Verdict."""
-    from ._melnikov import Check, Verdict
+    from ._analysis import Check, Verdict
 
     model = A.model
     tail, how = _theta_tail(A)

@@ -18,8 +18,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ._params import real_array
-from ._simulate import Simulator, Trajectory
+from dmech.solvers._params import real_array
+from dmech.solvers._simulate import Simulator, Trajectory
 
 __all__ = ["LQRTracker", "tracking_lqr", "riccati"]
 
@@ -161,7 +161,8 @@ def tracking_lqr(sim: Simulator, reference, Q, R, Qf=None, params: Mapping | Non
 
     Examples
     --------
-    >>> import numpy as np, derive, solvers
+    >>> import numpy as np
+    >>> from dmech import derive, solvers
     >>> ex = derive.models.cart_pole(); eqs = derive.euler_lagrange(ex.model)
     >>> (u,) = eqs.inputs["u"]
     >>> sol = solvers.TrajectoryProblem(eqs, N=40, T=2.0, running_cost=u**2,

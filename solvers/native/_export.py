@@ -25,11 +25,11 @@ from pathlib import Path
 
 import casadi as ca
 
-from derive import DiscreteEquations
+from dmech.derive import DiscreteEquations
 
 from ._codegen import generate_c
 from ._driver import FAILURES, carry_size, driver_source
-from ._functions import StepFunctions, build_functions
+from dmech.solvers._functions import StepFunctions, build_functions
 
 __all__ = ["export_c", "manifest", "exported_functions"]
 

@@ -29,14 +29,14 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from derive import ModelError
-from derive._melnikov import PlanarHamiltonian
+from dmech.derive import ModelError
+from dmech.derive._melnikov import PlanarHamiltonian
 
-from ._melnikov_compile import MelnikovFunctions, build_melnikov_functions
-from ._melnikov_tail import accumulation_verdict, tail_coefficient
-from ._params import real_array
-from ._progress import progress
-from derive._errors import DmechError, no_strings
+from ._compile import MelnikovFunctions, build_melnikov_functions
+from ._tail import accumulation_verdict, tail_coefficient
+from dmech.solvers._params import real_array
+from dmech.solvers._progress import progress
+from dmech.derive._errors import DmechError, no_strings
 
 __all__ = ["melnikov", "MelnikovAnalysis", "Resonance", "SubharmonicMelnikov", "PeriodicOrbit",
            "Verdict", "Check", "FamilyEnd", "MelnikovError", "FirstIntegralObstruction", "HomoclinicMelnikov",
@@ -961,7 +961,7 @@ class MelnikovAnalysis:
         """Integrate q0 from x0 forwards (sign = +1) or backwards in time until |q0 - saddle| < rho.
 
         Returns the path Z (cut there), the saddle approached and the linearised tail of the Q_j."""
-        from ._melnikov_compile import H_STEPS
+        from ._compile import H_STEPS
         # time scale: the saddle's eigenvalue; integrate long enough to get within rho
         sad = self.end.saddle
         _, _, Hh = self.f.ham(sad, self.p)

@@ -23,12 +23,12 @@ import sympy as sp
 from scipy.optimize import brentq
 from scipy.special import lambertw
 
-from derive._model import ModelError
-from derive._rfde import LinearRFDE, _split
+from dmech.derive._model import ModelError
+from dmech.derive._rfde import LinearRFDE, _split
 
-from ._params import real_array
-from ._progress import progress
-from ._rfde import _bind
+from dmech.solvers._params import real_array
+from dmech.solvers._progress import progress
+from ._solver import _bind
 
 __all__ = ["lambert_roots", "characteristic_roots", "Spectrum", "stability", "stability_chart",
            "StabilityChart", "stability_boundary", "CharacteristicFunction", "linearised_stability",
@@ -620,7 +620,7 @@ def linearised_stability(model, params: Mapping | None = None, box=None, **kw) -
     ModelError
         No equilibrium (in ``box``).
     """
-    from derive._rfde import NonlinearRFDE
+    from dmech.derive._rfde import NonlinearRFDE
 
     if not isinstance(model, NonlinearRFDE):
         raise TypeError(f"linearised_stability expects a derive.NonlinearRFDE, got {type(model).__name__}")

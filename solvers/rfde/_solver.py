@@ -30,13 +30,13 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from derive._model import ModelError
-from derive._rfde import History, LinearRFDE, _integrability_problem, _split, breakpoints
+from dmech.derive._model import ModelError
+from dmech.derive._rfde import History, LinearRFDE, _integrability_problem, _split, breakpoints
 
-from ._codegen import build_library
-from ._params import bind_params, real_array
-from ._translate import Translator
-from derive._errors import DmechError, no_strings
+from dmech.solvers.native._codegen import build_library
+from dmech.solvers._params import bind_params, real_array
+from dmech.solvers._translate import Translator
+from dmech.derive._errors import DmechError, no_strings
 
 __all__ = ["RFDESolver", "RFDESolution", "FundamentalMatrix", "compile_rfde", "solve_rfde",
            "fundamental_matrix", "collocation", "RFDEError"]
@@ -666,7 +666,8 @@ def solve_rfde(model: LinearRFDE, history: History, T: float, h: float, params: 
 
     Examples
     --------
-    >>> import sympy as sp, derive, solvers
+    >>> import sympy as sp
+    >>> from dmech import derive, solvers
     >>> a, th = sp.symbols("a theta")
     >>> m = derive.LinearRFDE(A0=[[0]], delays=[(1, [[-a]])], params=[a], name="doc_nf")
     >>> sol = solvers.solve_rfde(m, derive.History.continuous([1], th), T=2, h=0.125, params={a: 1})

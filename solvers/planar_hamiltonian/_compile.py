@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ._codegen import Library, build_library
+from dmech.solvers.native._codegen import Library, build_library
 from ._rk8 import rk8_tableau
-from ._translate import Translator
+from dmech.solvers._translate import Translator
 
 __all__ = ["MelnikovFunctions", "build_melnikov_functions", "RK8"]
 

@@ -1,0 +1,12 @@
+"""Melnikov analysis of periodically perturbed planar Hamiltonian systems (docs/melnikov.md).
+
+``melnikov(model, params, centre)`` returns a :class:`MelnikovAnalysis`: the family of periodic
+orbits and its period function, resonances and subharmonic Melnikov functions, the homoclinic
+Melnikov function and the integrability verdicts.
+"""
+from ._analysis import (Check, FamilyEnd, FirstIntegralObstruction, HomoclinicMelnikov, ManifoldSplitting,
+                        MelnikovAnalysis, MelnikovError, PeriodicOrbit, Resonance, SubharmonicMelnikov, Verdict,
+                        melnikov)
+
+__all__ = ["melnikov", "MelnikovAnalysis", "MelnikovError", "Resonance", "SubharmonicMelnikov", "PeriodicOrbit",
+           "Verdict", "Check", "FamilyEnd", "FirstIntegralObstruction", "HomoclinicMelnikov", "ManifoldSplitting"]
