@@ -23,8 +23,8 @@ from ._progress import AccuracyWarning, DmechWarning, FallbackWarning
 from ._functions import StepFunctions, build_functions
 from ._translate import TranslationError, Translator
 from .native import CompileError, Library, build_library, default_cache_dir, driver_source, find_compiler, generate_c
-from ._simulate import Simulator, SolverError, Trajectory, compile, export_c
-from ._batch import BatchTrajectory
+from ._trajectory import BatchTrajectory, SolverError, Trajectory
+from ._simulate import Simulator, compile, export_c
 from ._sweep import sweep
 from . import native, ocp, planar_hamiltonian, rfde
 from .ocp import (DEFAULT_IPOPT_OPTIONS, LQRTracker, OptimalControlSolution, OptimizationError, TrajectoryProblem,

@@ -15,32 +15,23 @@ failure hold NaN, and ``failed_step`` / ``error`` say which members failed where
 """
 from __future__ import annotations
 
-import ctypes
-import dataclasses
 import math
 import os
-import threading
 import time
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Iterator, Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
+from ._checks import positive_int, start_time, step_count, step_size
+from ._params import real_array as _floats
 from ._progress import AccuracyWarning, progress_bar, warn_once
+from ._trajectory import BatchTrajectory
+from .native._abi import CONSISTENCY_TOL, failure_reason
 
-try:  # the driver's failure codes (NIT[k] = -code at a failed step), where the driver reports them
-    from dmech.solvers.native._driver import failure_reason as _failure_reason
-except ImportError:
-    _failure_reason = None
-from ._simulate import Trajectory, _floats
-
-if TYPE_CHECKING:
+if TYPE_CHECKING:   # for annotations only: the Simulator module imports this one
     from ._simulate import Simulator
 
-__all__ = ["BatchTrajectory", "run_batch", "default_threads"]
-
-#: steps per C call of one thread: short enough that Ctrl-C lands within ~0.2 s
-_STEPS_PER_CALL = 200_000
+__all__ = ["run_batch", "default_threads"]
 
 
 def default_threads() -> int:
@@ -51,110 +42,7 @@ def default_threads() -> int:
         return os.cpu_count() or 1
 
 
-@dataclass(repr=False)
-class BatchTrajectory(Trajectory):
-    """Trajectories of a batch, stacked: every array has a leading member axis.
-
-    ``t`` (N+1,) is shared, or (B, N+1) when the members of a non-autonomous system start at
-    different times (``run_batch(t0=...)`` with one start per member): each row is that member's
-    own times. ``traj["q"]`` is (B, N+1, n), ``residual`` (B, N), ``params`` maps each name to a
-    (B,) array. A member that failed at step k has finite rows up to its failed
-    step (inclusive, as in ``SolverError.trajectory``) and NaN after.
-
-    Attributes
-    ----------
-    failed_step : ndarray of int (B,)
-        -1 where every step met the tolerance, else the first failed step.
-    error : ndarray of str (B,)
-        '' or the reason the member failed.
-    labels : dict
-        Component names of each block (e.g. ``{"q": ["theta1", "theta2"], ...}``).
-    """
-
-    failed_step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    error: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
-    labels: dict = field(default_factory=dict)
-
-    @property
-    def ok(self) -> np.ndarray:
-        """(B,) bool: members that ran every step."""
-        return self.failed_step < 0
-
-    @property
-    def steps(self) -> int:
-        return self.residual.shape[-1]
-
-    @property
-    def max_residual(self) -> float:
-        """Largest Newton residual over the steps of the members that succeeded."""
-        r = self.residual[self.ok]
-        return float(r.max()) if r.size else 0.0
-
-    def __len__(self) -> int:
-        return len(self.failed_step)
-
-    def __getitem__(self, key):
-        """``batch["q"]``: a block, stacked (B, ...); ``batch[i]``: member i as a Trajectory;
-        ``batch[i:j]``, ``batch[[i, j]]`` or ``batch[mask]``: those members as a BatchTrajectory."""
-        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
-            if not -len(self) <= key < len(self):
-                raise IndexError(f"member {key} of a batch of {len(self)}")
-            return self.member(int(key) % len(self))
-        if isinstance(key, (slice, list, np.ndarray)):
-            return self.select(key)
-        return super().__getitem__(key)
-
-    def select(self, members) -> "BatchTrajectory":
-        """The members ``members`` (a slice, indices or a boolean mask of length B) as a batch."""
-        idx = np.arange(len(self))[members]
-
-        def take(d):
-            return {k: np.asarray(a)[idx] for k, a in d.items()}
-
-        return dataclasses.replace(
-            self, t=self.t[idx] if np.ndim(self.t) == 2 else self.t, states=take(self.states),
-            unknowns=take(self.unknowns), inputs=take(self.inputs), residual=self.residual[idx],
-            invariants=take(self.invariants), params=take(self.params), extra=take(self.extra),
-            failed_step=self.failed_step[idx], error=self.error[idx],
-            wall_time=self.wall_time * idx.size / max(len(self), 1))
-
-    def __iter__(self) -> Iterator[Trajectory]:
-        return (self.member(b) for b in range(len(self)))
-
-    def member(self, b: int) -> Trajectory:
-        """Member ``b`` as a plain :class:`Trajectory` (cut at its failed step if it failed)."""
-        k = int(self.failed_step[b])
-        n = self.steps if k < 0 else k + 1
-
-        def cut(d, rows):
-            return {name: a[b, :rows] for name, a in d.items()}
-
-        t = (self.t[b] if np.ndim(self.t) == 2 else self.t)[:n + 1]
-        if "clock" in self.states:   # non-autonomous: this member's own times t_0 + k h
-            clock = self.states["clock"][b, :n + 1]
-            t = clock[:, 0] + clock[:, 1] * self.h
-        return Trajectory(
-            t=t, h=self.h, states=cut(self.states, n + 1), unknowns=cut(self.unknowns, n),
-            inputs=cut(self.inputs, n), residual=self.residual[b, :n], invariants=cut(self.invariants, n),
-            params={k_: float(v[b]) for k_, v in self.params.items()}, tol=self.tol, backend=self.backend,
-            wall_time=self.wall_time / max(len(self), 1), extra=cut(self.extra, n))
-
-    def __repr__(self) -> str:
-        nf = int((~self.ok).sum())
-        return (f"BatchTrajectory({len(self)} members x {self.steps} steps, h={self.h}, backend={self.backend}, "
-                f"{nf} failed, max residual {self.max_residual:.2e}, states {list(self.states)})")
-
-
 # -- argument handling -----------------------------------------------------------------------------
-
-def _step_and_count(h, steps) -> tuple[float, int]:
-    if isinstance(h, (bool, np.bool_)) or not isinstance(h, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(h) and h > 0):
-        raise ValueError(f"h must be a positive finite number, got {h!r}")
-    if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    return float(h), int(steps)
-
 
 def _batch_size(shapes: dict[str, int]) -> int:
     sizes = {k: n for k, n in shapes.items() if n != 1}
@@ -210,11 +98,11 @@ def _param_matrix(sim: "Simulator", params: Mapping | None) -> tuple[np.ndarray,
     # names, missing and non-number values are checked by the one parameter binder
     first = {k: (a.reshape(-1)[0].item() if isinstance(a, np.ndarray) and a.ndim <= 1 and a.size else a)
              for k, a in arrays.items()}
-    sim._binder.bind(first)   # names, missing and non-number values: the simulator's own binder
-    names = sim._binder.names
+    sim.layout.binder.bind(first)   # names, missing and non-number values: the simulator's own binder
+    names = sim.layout.binder.names
     cols = [np.zeros(0)] * len(names)
     for k, a in arrays.items():   # every key is known now: place it by the binder (no sympy printing)
-        j = sim._binder._position(k)
+        j = sim.layout.binder.position(k)
         if a.ndim > 1:
             raise ValueError(f"run_batch: parameter {names[j]} has shape {a.shape}; give a number or one value per member")
         cols[j] = a.reshape(-1)
@@ -226,7 +114,7 @@ def _param_matrix(sim: "Simulator", params: Mapping | None) -> tuple[np.ndarray,
     if bad.any():
         names = sorted({names[j] for j in np.nonzero(bad)[1]})
         raise ValueError(f"run_batch: non-finite values for parameters {names}")
-    sim._binder.check_columns(P)     # every member's values against the symbols' assumptions
+    sim.layout.binder.check_columns(P)     # every member's values against the symbols' assumptions
     return P, n
 
 
@@ -234,7 +122,7 @@ def _input_array(sim: "Simulator", u, steps: int) -> np.ndarray:
     """Inputs as (members or 1, steps, n_u)."""
     nu = sim.functions.sizes["u"]
     if u is None or nu == 0:
-        U = sim._inputs(u, steps)  # the single-run checks (missing u, u without inputs)
+        U = sim.layout.inputs(u, steps)  # the single-run checks (missing u, u without inputs)
         return U.reshape(1, steps, nu)
     U = np.asarray(u, dtype=float)
     if U.ndim == 3:
@@ -243,7 +131,7 @@ def _input_array(sim: "Simulator", u, steps: int) -> np.ndarray:
         if not np.all(np.isfinite(U)):
             raise ValueError("run_batch: u contains non-finite values")
         return U
-    return sim._inputs(U, steps).reshape(1, steps, nu)
+    return sim.layout.inputs(U, steps).reshape(1, steps, nu)
 
 
 def _initial_states(sim: "Simulator", P: np.ndarray, h: float, B: int, state0, check: bool, initial: dict):
@@ -299,10 +187,10 @@ def _check_consistency(sim: "Simulator", cons: np.ndarray) -> None:
     for cname, size in sim.functions.consistency_sizes.items():
         worst = np.abs(cons[i:i + size]).max(axis=0)
         i += size
-        bad = np.flatnonzero(~(worst <= 1e-9))
+        bad = np.flatnonzero(~(worst <= CONSISTENCY_TOL))
         if bad.size:
             problems.append(f"the {cname} in members {bad[:10].tolist()}{' ...' if bad.size > 10 else ''} "
-                            f"(max {np.nanmax(worst[bad]):.2e} > 1e-9)")
+                            f"(max {np.nanmax(worst[bad]):.2e} > {CONSISTENCY_TOL:g})")
     if problems:
         raise ValueError("run_batch: initial data violate " + "; ".join(problems) + ". Give initial data on "
                          "the constraint set, or pass check_initial=False to start from them anyway.")
@@ -314,25 +202,21 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
               state0: Mapping[str, object] | None = None, check_initial: bool = True,
               threads: int | None = None, t0: float = 0.0, verbose: bool = False, **initial) -> BatchTrajectory:
     """See :meth:`Simulator.run_batch`."""
-    from ._simulate import _check_t0
-
     if "store_every" in initial:   # a Simulator.run option, not initial data
         raise TypeError("run_batch keeps every step (no store_every); thin the result instead, e.g. "
                         "batch['q'][:, ::k], or run the members one by one with Simulator.run(store_every=k)")
-    h, steps = _step_and_count(h, steps)
+    h, steps = step_size(h), step_count(steps)
     if sim.eqs.time is not None and state0 is None and np.ndim(t0) > 0 and not isinstance(t0, (str, bytes)):
         initial = {"t0": t0} | initial  # one start time per member: initial data of the clock
         t0 = 0.0                        # (traj.t is then read off the members' clocks)
-    t0 = _check_t0(t0)
+    t0 = start_time(t0)
     if sim.eqs.time is not None:  # non-autonomous: the clock starts at t0 (as in Simulator.run)
         if state0 is None:
             initial = {"t0": t0} | initial
         elif "clock" not in state0:
             state0 = dict(state0) | {"clock": [t0, 0.0]}
     threads = default_threads() if threads is None else threads
-    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise ValueError(f"threads must be a positive integer, got {threads!r}")
-    threads = int(threads)
+    threads = positive_int(threads, "threads")
     P, nP = _param_matrix(sim, params)
     U = _input_array(sim, u, steps)
     lead = {"params": nP, "u": U.shape[0]}
@@ -356,41 +240,11 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
 
 
 def _run_c(sim, x0, zg0, D, check, U, P, h, steps, B, threads, verbose=False):
-    """Every member through ``<name>_run_many`` (solvers/_batch_driver.py): from its initial data
-    D (initial state, consistency check, run and output checks all in C), or from x0, zg0."""
-    s = sim.functions.sizes
-    X = np.empty((B, steps + 1, s["x"]))
-    Z = np.empty((B, steps, s["z"]))
-    R = np.empty((B, steps))
-    INV = np.empty((B, steps, s["inv"]))
-    NIT = np.empty((B, steps), dtype=np.int64)
-    TOL = np.empty((B, steps))
-    FAIL = np.empty(B, dtype=np.int64)
-    INFO = np.zeros((B, 2), dtype=np.int64)
-    CONS = np.zeros((B, s["cons"]))
-    if x0 is None:
-        x0, zg0 = np.empty((B, s["x"])), np.empty((B, s["z"]))
-    x0, zg0 = np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(zg0, dtype=float)
-    Uc, Pc = np.ascontiguousarray(U), np.ascontiguousarray(P)
-    dummy = np.zeros(1)
-
-    def ptr(a):
-        return (a if a.size else dummy).ctypes.data
-
-    fn = _many(sim)
-    sU = 0 if U.shape[0] == 1 else steps * s["u"]
-    sP = 0 if P.shape[0] == 1 else s["p"]
-    Dp = None if D is None else ptr(np.ascontiguousarray(D))
-    args = (steps, Dp, s["d"], ptr(x0), ptr(zg0), ptr(Uc), sU, ptr(Pc), sP, h, sim.tol, sim.functions.max_iter,
-            1e-9, int(bool(check)), ptr(X), ptr(Z), ptr(R), ptr(INV), ptr(NIT), ptr(TOL), ptr(CONS), ptr(FAIL),
-            ptr(INFO))
-    per_call = max(1, min(math.ceil(B / (4 * threads)), _STEPS_PER_CALL // steps))
+    """Every member through the compiled kernel (``<name>_run_many``): from its initial data D
+    (initial state, consistency check, run and output checks all in C), or from x0, zg0."""
     with progress_bar(B, verbose=verbose, desc=f"{sim.eqs.name} batch", unit="member") as bar:
-        def call(b0, b1):
-            fn(b0, b1, *args)
-            bar.update(b1 - b0)   # tqdm's update is thread-safe
-
-        _split(call, B, per_call, threads)
+        X, Z, R, INV, NIT, TOL, CONS, FAIL, x0 = sim.kernel.run_members(
+            steps=steps, D=D, x0=x0, zg0=zg0, U=U, P=P, h=h, check=check, threads=threads, bar=bar)
     if (FAIL == -2).any():
         raise MemoryError(f"{sim.eqs.name}: the compiled driver could not allocate its work arrays "
                           f"(members {np.flatnonzero(FAIL == -2)[:10].tolist()})")
@@ -409,112 +263,18 @@ def _run_c(sim, x0, zg0, D, check, U, P, h, steps, B, threads, verbose=False):
     return X, Z, R, INV, FAIL, extra
 
 
-def _split(call, B: int, per_call: int, threads: int) -> None:
-    """Run ``call(b0, b1)`` over ranges of members covering 0..B, on ``threads`` threads."""
-    ranges = iter([(b, min(b + per_call, B)) for b in range(0, B, per_call)])
-    if threads == 1 or B <= per_call:
-        for b0, b1 in ranges:  # Ctrl-C lands between ranges
-            call(b0, b1)
-        return
-    lock, stop, errors = threading.Lock(), threading.Event(), []
-
-    def worker():
-        try:
-            while not stop.is_set():
-                with lock:
-                    r = next(ranges, None)
-                if r is None:
-                    return
-                call(*r)
-        except BaseException as e:  # pragma: no cover - a ctypes call does not raise
-            errors.append(e)
-            stop.set()
-
-    pool = [threading.Thread(target=worker, daemon=True) for _ in range(min(threads, math.ceil(B / per_call)))]
-    for t in pool:
-        t.start()
-    try:
-        for t in pool:
-            while t.is_alive():
-                t.join(0.05)
-    except KeyboardInterrupt:
-        stop.set()  # the running ranges finish (each is short); nothing half-written is returned
-        for t in pool:
-            t.join()
-        raise
-    if errors:
-        raise errors[0]
-
-
-_ARGTYPES = ([ctypes.c_longlong] * 3 + [ctypes.c_void_p, ctypes.c_longlong] + [ctypes.c_void_p] * 3
-             + [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong] + [ctypes.c_double, ctypes.c_double, ctypes.c_longlong]
-             + [ctypes.c_double, ctypes.c_longlong] + [ctypes.c_void_p] * 9)
-
-
-def _many(sim):
-    name = f"{sim.eqs.name}_run_many"
-    try:
-        fn = getattr(sim.library.cdll, name)
-    except AttributeError:
-        raise RuntimeError(f"{sim.library.path} has no {name}: it was built without the batch loop; "
-                           "compile the equations again with solvers.compile") from None
-    fn.restype, fn.argtypes = ctypes.c_longlong, _ARGTYPES
-    return fn
-
-
-def _run_vm(sim, x0, zg0, U, P, h, steps, B, threads, chunk: int = 1000):
-    """The simulator's own VM chunk Function (a NaN row makes the residual norm NaN), mapped over
-    the members; singular Newton matrices are detected as in ``Simulator.run``."""
-    from ._simulate import _singular
-
-    s = sim.functions.sizes
-    nx, nz, nu = s["x"], s["z"], s["u"]
-    X = np.empty((B, steps + 1, nx))
-    Z = np.empty((B, steps, nz))
-    R = np.empty((B, steps))
-    INV = np.empty((B, steps, s["inv"]))
-    singular = np.zeros((B, steps), dtype=bool)
-    X[:, 0] = x0
-    x, zg, k = x0.T, zg0.T, 0
-    Pm = P.T
-    while k < steps:
-        n = min(chunk, steps - k)
-        run = sim._vm_chunk(n)  # cached on the simulator, shared by its runs
-        f = run.map(B, "thread", threads) if B > 1 else run
-        Uk = np.broadcast_to(U[:, k:k + n, :], (B, n, nu))  # -> (nu, n) per member, side by side
-        Um = np.ascontiguousarray(Uk.transpose(2, 0, 1).reshape(nu, B * n))
-        Xc, ZGc, Zc, Rc, INVc = (np.asarray(o) for o in f(x, zg, Um, Pm, h))
-        X[:, k + 1:k + n + 1] = Xc.T.reshape(B, n, nx)
-        Z[:, k:k + n] = Zc.T.reshape(B, n, nz)
-        R[:, k:k + n] = Rc.reshape(B, n)
-        INV[:, k:k + n] = INVc.T.reshape(B, n, s["inv"])
-        if nz:
-            Xprev = X[:, k:k + n].reshape(B * n, nx).T
-            Pk = np.repeat(P, n, axis=0).T if P.shape[0] > 1 else Pm
-            J = np.asarray(sim._newton_matrices(B * n)(Zc, Xprev, Um, Pk, h)).reshape(nz, B * n, nz)
-            singular[:, k:k + n] = _singular(J.transpose(1, 0, 2)).reshape(B, n)
-        x, zg = X[:, k + n].T, ZGc.reshape(nz, B, n)[:, :, -1]
-        k += n
-    above = ~(R <= sim.tol)  # NaN too
-    fail = np.where(above.any(axis=1), above.argmax(axis=1), -1)
-    for first in (_first_nonfinite(X, Z, R), np.where(singular.any(axis=1), singular.argmax(axis=1), -1)):
-        fail = np.where((first >= 0) & ((fail < 0) | (first <= fail)), first, fail)
-    return X, Z, R, INV, fail.astype(np.int64), {}
-
-
-def _first_nonfinite(X, Z, R) -> np.ndarray:
-    """Per member: the first step whose residual, unknowns or next state is not finite, else -1."""
-    total = R + X[:, 1:].sum(axis=2) + Z.sum(axis=2)  # NaN or inf anywhere in a step -> not finite
-    bad = ~np.isfinite(total)
-    return np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
+def _run_vm(sim, x0, zg0, U, P, h, steps, B, threads):
+    """The simulator's own VM chunk Function, mapped over the members (solvers/_vm.py)."""
+    X, Z, R, INV, fail = sim.vm.run_members(x0, zg0, U, P, h, steps, threads)
+    return X, Z, R, INV, fail, {}
 
 
 def _assemble(sim, X, Z, R, INV, U, P, B, h, wall, fail, extra, t0=0.0) -> BatchTrajectory:
     e = sim.eqs
     elapsed = h * np.arange(R.shape[1] + 1)
     t = t0 + elapsed
-    if sim._clock is not None and B:   # non-autonomous: read the start times off the members' clocks
-        starts = X[:, 0, sim._clock] + X[:, 0, sim._clock + 1] * h
+    if sim.layout.clock is not None and B:   # non-autonomous: read the start times off the members' clocks
+        starts = X[:, 0, sim.layout.clock] + X[:, 0, sim.layout.clock + 1] * h
         known = starts[np.isfinite(starts)]        # (a member refused at its start has NaN)
         if known.size and np.any(known != known[0]):
             t = starts[:, None] + elapsed           # one row of times per member
@@ -531,15 +291,14 @@ def _assemble(sim, X, Z, R, INV, U, P, B, h, wall, fail, extra, t0=0.0) -> Batch
         r = R[b, k]
         nit = extra.get("newton_iterations")
         code = -int(nit[b, k]) if nit is not None and nit[b, k] < 0 else 0
-        if code > 1 and _failure_reason is not None:  # the driver's own diagnosis
-            what = f"step failed: {_failure_reason(code)}"
+        if code > 1:  # the driver's own diagnosis
+            what = f"step failed: {failure_reason(code)}"
         elif not math.isfinite(r) or not np.all(np.isfinite(X[b, k + 1])):
             what = "is not finite (singular Newton matrix or overflow)"
         else:
             limit = sim.tol if tol_applied is None else tol_applied[b, k]
             what = f"{r:.3e} is above tol = {limit:.1e} after {sim.functions.max_iter} iterations"
-        errors[b] = f"Newton failed at step {k} (t = {(t[b] if t.ndim == 2 else t)[k]:.6g}): " + (what if code > 1 and _failure_reason
-                                                                       else f"the residual {what}")
+        errors[b] = f"Newton failed at step {k} (t = {(t[b] if t.ndim == 2 else t)[k]:.6g}): " + (what if code > 1 else f"the residual {what}")
         # rows after the failure were not computed: NaN, not leftovers
         X[b, k + 2:] = np.nan
         for a in (Z, R):
@@ -570,10 +329,10 @@ def _assemble(sim, X, Z, R, INV, U, P, B, h, wall, fail, extra, t0=0.0) -> Batch
         a = INV[..., i:i + size]
         inv[name] = a[..., 0] if size == 1 else a
         i += size
-    labels = {name: list(syms) for name, syms in sim._labels.items()}
+    labels = {name: list(syms) for name, syms in sim.layout.labels.items()}
     return BatchTrajectory(
         t=t, h=h, states=split(X, e.state.sizes), unknowns=split(Z, e.unknowns.sizes),
         inputs=split(np.ascontiguousarray(U), e.inputs.sizes), residual=R, invariants=inv,
-        params={s: np.broadcast_to(P[:, j], (B,)).copy() for j, s in enumerate(sim._binder.names)},
+        params={s: np.broadcast_to(P[:, j], (B,)).copy() for j, s in enumerate(sim.layout.binder.names)},
         tol=sim.tol, backend=sim.backend, wall_time=wall, extra=extra,
         failed_step=np.asarray(fail, dtype=np.int64), error=errors.astype(str), labels=labels)

@@ -13,6 +13,7 @@ import sympy as sp
 
 from dmech.derive import DiscreteEquations
 
+from ._trajectory import SolverError
 from ._translate import Translator
 
 __all__ = ["StepFunctions", "build_functions", "convergence_measure"]
@@ -131,8 +132,6 @@ class StepFunctions:
         rank = ca.sprank(J)
         if rank >= nz:
             return
-        from ._simulate import SolverError
-
         names = [str(s) for s in self.eqs.unknowns.flat()]
         unused = [names[j] for j in range(nz) if J.colind()[j + 1] == J.colind()[j]]
         which = f"unknowns {unused} appear in no residual row" if unused else "some rows repeat others"
@@ -219,14 +218,14 @@ def _gradient_jacobian(T: Translator, functions, sig: tuple, rows: list, a_sym):
     """If the used functions of a group are first partials of one f by the group's own
     arguments (L's partials), their values and Jacobian from ``ca.hessian`` (symmetric: about
     30 % cheaper than the Jacobian of the gradient); else None."""
-    group = [T._by_signature[sig][i] for i in rows]
+    group = [T.by_signature[sig][i] for i in rows]
     exprs = [functions[n].expr for n in group]
     if not exprs or not all(isinstance(e, sp.Derivative) and len(e.variables) == 1 for e in exprs):
         return None
     f = exprs[0].expr
     if any(e.expr != f or e.variables[0] not in sig for e in exprs):
         return None
-    H, grad = ca.hessian(T._t(f), a_sym)
+    H, grad = ca.hessian(T.sx(f), a_sym)
     idx = [sig.index(e.variables[0]) for e in exprs]
     return grad[idx], H[idx, :]
 

@@ -48,7 +48,7 @@ class ParamBinder:
     def __reduce__(self):
         return (ParamBinder, (self.symbols, self.what))
 
-    def _position(self, key):
+    def position(self, key):
         i = self._by_id.get(id(key))
         if i is not None and self.symbols[i] is key:
             return i
@@ -110,7 +110,7 @@ class ParamBinder:
         for key, val in params.items():
             i = by_id.get(id(key))
             if i is None or symbols[i] is not key:
-                i = self._position(key)
+                i = self.position(key)
             if i is None:
                 unknown.append(str(key))
                 continue

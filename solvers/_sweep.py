@@ -22,6 +22,9 @@ import numpy as np
 
 from ._batch import default_threads
 from ._progress import logger, progress_bar
+from ._simulate import Simulator
+from ._trajectory import Trajectory, trajectory_table
+from .ocp import TrajectoryProblem
 
 __all__ = ["sweep", "SweepSpec"]
 
@@ -141,8 +144,6 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
 # -- points ----------------------------------------------------------------------------------------
 
 def _kind(target) -> str:
-    from . import Simulator, TrajectoryProblem  # the public names (the package holds them)
-
     if isinstance(target, Simulator):
         return "simulator"
     if isinstance(target, TrajectoryProblem):
@@ -437,8 +438,6 @@ def _isolate(sim, spec, payload, n, threads):
 
 
 def _simulator_run(sim, spec, payload, n, threads):
-    from ._storage import trajectory_table
-
     fixed = dict(spec.fixed)
     params = {str(k): v for k, v in dict(fixed.pop("params", None) or {}).items()}
     run_kw = {k: fixed.pop(k) for k in ("h", "steps", "u", "check_initial", "state0") if k in fixed}
@@ -513,8 +512,6 @@ def _message(e: BaseException) -> str:
 
 
 def _solution_record(sol) -> dict:
-    from ._storage import trajectory_table
-
     rec = {"cost": ((), np.float64(sol.cost)), "success": ((), np.int8(bool(sol.success))),
            "status": ((), np.str_(sol.status)), "iterations": ((), np.int64(sol.iterations)),
            "max_violation": ((), np.float64(sol.max_violation)), "T": ((), np.float64(sol.T)),
@@ -533,9 +530,6 @@ def _trajectory_record(tab) -> dict:
 
 
 def _callable_record(r) -> dict:
-    from ._simulate import Trajectory
-    from ._storage import trajectory_table
-
     if isinstance(r, Trajectory):
         return _trajectory_record(trajectory_table(r))
     if not isinstance(r, Mapping):

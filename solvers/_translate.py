@@ -54,9 +54,9 @@ class Translator:
         self.memo: dict[sp.Basic, ca.SX] = {}
         self.functions = dict(functions or {})
         self._deriv_vars: dict[sp.Basic, list[sp.Symbol]] = defaultdict(list)
-        self._by_signature: dict[tuple, list[str]] = defaultdict(list)
+        self.by_signature: dict[tuple, list[str]] = defaultdict(list)
         for name, f in self.functions.items():
-            self._by_signature[f.args].append(name)
+            self.by_signature[f.args].append(name)
         self._signature_sx: dict[tuple, ca.SX] = {}
         self._calls: dict[tuple, ca.SX] = {}
         self._sums: list[tuple[frozenset, ca.SX]] = []   # translated sums (see _add)
@@ -67,7 +67,7 @@ class Translator:
         """Translate a sequence of scalar expressions into an SX column vector."""
         exprs = [sp.sympify(e) for e in no_strings(list(exprs), "an expression to compile")]   # no code
         self._scan(exprs)
-        out = [self._t(e) for e in exprs]
+        out = [self.sx(e) for e in exprs]
         return ca.vertcat(*out) if out else ca.SX(0, 1)
 
     # -- internals -----------------------------------------------------------------------------
@@ -94,7 +94,7 @@ class Translator:
             self.env[s] = ca.SX.sym(str(s))
         return self.env[s]
 
-    def _t(self, e: sp.Basic) -> ca.SX:
+    def sx(self, e: sp.Basic) -> ca.SX:
         """The SX of ``e``, memoised. The translators are generators that yield the
         sub-expressions they need; this loop feeds them from an explicit stack, so an expression
         of any depth translates without Python recursion (and without raising the process-wide
@@ -120,7 +120,7 @@ class Translator:
         return memo[e]
 
     def _translate(self, e: sp.Basic):
-        """A generator: yields each sub-expression it needs, receives its SX (see :meth:`_t`),
+        """A generator: yields each sub-expression it needs, receives its SX (see :meth:`sx`),
         returns the SX of ``e``."""
         if isinstance(e, sp.Symbol):
             return self._symbol(e)
@@ -224,7 +224,7 @@ class Translator:
             if isinstance(x, (sp.Add, sp.Mul, sp.Pow, sp.Function)):
                 stack.extend(x.args)
         for x in sorted(sums, key=lambda a: len(a.args)):
-            self._t(x)
+            self.sx(x)
 
     def _derivative(self, e: sp.Derivative):
         f = e.args[0]
@@ -244,9 +244,9 @@ class Translator:
         return self._signature_sx[sig]
 
     def _signature(self, sig: tuple) -> ca.SX:
-        exprs = [self.functions[n].expr for n in self._by_signature[sig]]
+        exprs = [self.functions[n].expr for n in self.by_signature[sig]]
         self._presort([x.expr if isinstance(x, sp.Derivative) else x for x in exprs])
-        return ca.vertcat(*[self._t(x) for x in exprs])
+        return ca.vertcat(*[self.sx(x) for x in exprs])
 
     def signature_symbols(self, sig: tuple) -> ca.SX:
         return ca.vertcat(*[self._symbol(a) for a in sig])
@@ -256,7 +256,7 @@ class Translator:
         if key in self._calls:
             return self._calls[key]
         sig = self.functions[e.func.__name__].args
-        names = self._by_signature[sig]
+        names = self.by_signature[sig]
         if self.calls_as_symbols:  # the call's values stay symbols; the caller evaluates them
             site = (sig, e.args)
             if site not in self.call_sites:

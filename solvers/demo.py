@@ -1,6 +1,6 @@
 """The main job: derive, compile and run the flagship examples; print a report; write plots.
 
-Run with ``make demo``, ``python -m solvers.demo [outdir] [--section NAME ...]`` or the
+Run with ``make demo``, ``python -m dmech [outdir] [--section NAME ...]`` or the
 installed console script ``dmech-demo``. The plots need matplotlib (``pip install 'dmech[plot]'``).
 """
 from __future__ import annotations
@@ -14,11 +14,11 @@ import traceback
 from pathlib import Path
 from types import ModuleType
 
+from . import _demos
+
 
 def sections() -> list[ModuleType]:
     """The demo's sections (modules of ``solvers._demos`` with a ``run``), in their order."""
-    from . import _demos
-
     mods = [importlib.import_module(f"{_demos.__name__}.{m.name}") for m in pkgutil.iter_modules(_demos.__path__)]
     return sorted((m for m in mods if hasattr(m, "run")), key=lambda m: getattr(m, "ORDER", 100))
 

@@ -82,7 +82,7 @@ def test_default_tol_run_stays_at_the_round_off_run():
 
 
 def test_carry_layout_matches_the_template():
-    text = resources.files("solvers").joinpath("templates", "run_driver.c").read_text()
+    text = resources.files("dmech.solvers.native").joinpath("templates", "run_driver.c").read_text()
     assert f"#define DMECH_NHIST {solvers._driver.NHIST}\n" in text
     assert "#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 5)" in text
     assert solvers._driver.carry_size(3) == 9 + (solvers._driver.NHIST + 2) * 3 + 5
@@ -194,7 +194,7 @@ def test_gauss_legendre_constants_are_the_derived_ones():
 
 
 def test_driver_template_is_package_data_and_compiles_alone(tmp_path):
-    template = resources.files("solvers").joinpath("templates", "run_driver.c")
+    template = resources.files("dmech.solvers.native").joinpath("templates", "run_driver.c")
     assert template.is_file()
     text = template.read_text()
     assert solvers.driver_source("m", {"x": 2, "z": 1, "u": 0, "inv": 1}).endswith(text)

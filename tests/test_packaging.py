@@ -1,7 +1,9 @@
 """The built wheel works on its own: installed (not editable) into a fresh virtual environment,
-run from a folder with no repository, the README quick start, ``python -m solvers.demo`` and the
+run from a folder with no repository, the README quick start, ``python -m dmech`` and the
 ``dmech-demo`` console script work, the compile cache goes to the per-user cache folder, and the
-package data (``py.typed``, C templates) is installed.
+package data (``py.typed``, C templates) is installed. The distribution installs one import name,
+``dmech``: nothing called ``derive`` or ``solvers`` lands at the top of site-packages, in the
+wheel or in an editable install.
 
 The fresh environment reuses the already installed dependencies of the running interpreter
 through a ``.pth`` file (only that folder is added: ``.pth`` files inside it, such as an editable
@@ -22,7 +24,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("derive", "solvers")
+PACKAGES = ("derive", "solvers")          # the repository's folders ...
+INSTALLED = {"derive": "dmech/derive", "solvers": "dmech/solvers"}   # ... and where they install
 
 
 def readme_quick_start() -> str:
@@ -48,7 +51,7 @@ def installed(tmp_path_factory):
     # build from a copy: the build writes build/ and *.egg-info next to the sources
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
-    for pkg in PACKAGES:
+    for pkg in (*PACKAGES, "dmech"):
         shutil.copytree(ROOT / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
     dist = tmp / "dist"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
@@ -78,14 +81,14 @@ def _run(cmd, env, cwd, timeout=300):
 def test_quick_start_runs_from_the_installed_wheel(installed):
     python, _, env, work, site = installed
     check = readme_quick_start() + """
-import json, derive, solvers
+import json
 print(json.dumps({"derive": derive.__file__, "solvers": solvers.__file__,
                   "cache": str(solvers.default_cache_dir()), "q_last": float(traj["q"][-1, 0]),
                   "energy_drift": float(abs(traj.invariants["energy"] - traj.invariants["energy"][0]).max())}))
 """
     out = json.loads(_run([python, "-c", check], env, work).splitlines()[-1])
     for pkg in PACKAGES:
-        assert Path(out[pkg]).is_relative_to(site), f"{pkg} imported from {out[pkg]}, not from the wheel"
+        assert Path(out[pkg]).is_relative_to(site / "dmech"), f"{pkg} imported from {out[pkg]}, not from the wheel"
     cache = Path(out["cache"])
     assert cache == Path(env["XDG_CACHE_HOME"]) / "dmech"
     assert any(cache.glob("pendulum-*/libpendulum.so")), "the quick start's library is not in the user cache"
@@ -99,7 +102,7 @@ def test_demo_entry_points_run_from_the_installed_wheel(installed):
     from dmech import solvers  # the quick start checked the fresh per-user cache; reuse this user's (warm) one here
 
     env = env | {"DMECH_CACHE": str(solvers.default_cache_dir())}
-    out = _run([python, "-m", "solvers.demo", work / "out", "--section", "core"], env, work)
+    out = _run([python, "-m", "dmech", work / "out", "--section", "core"], env, work)
     assert "double pendulum" in out and "knife edge" in out
     assert (work / "out" / "core_pendulums_knife_edge.png").stat().st_size > 10_000
     helptext = _run([bindir / "dmech-demo", "--help"], env, work)  # imports every section
@@ -108,13 +111,62 @@ def test_demo_entry_points_run_from_the_installed_wheel(installed):
 
 def test_package_data_is_installed(installed):
     *_, site = installed
+    assert (site / "dmech" / "py.typed").exists()
     for pkg in PACKAGES:
-        assert (site / pkg / "py.typed").exists()
-        sources = {p.relative_to(ROOT) for ext in ("*.c", "*.h") for p in (ROOT / pkg).rglob(ext)}
-        missing = [str(p) for p in sources if not (site / p).exists()]
+        assert (site / INSTALLED[pkg] / "py.typed").exists()
+        sources = {p.relative_to(ROOT / pkg) for ext in ("*.c", "*.h", "*.in") for p in (ROOT / pkg).rglob(ext)}
+        missing = [str(p) for p in sources if not (site / INSTALLED[pkg] / p).exists()]
         assert not missing, f"C files of the package missing from the wheel: {missing}"
     for mod in ("solvers/_demos/core.py", "solvers/demo.py"):
-        assert (site / mod).exists()
+        assert (site / "dmech" / mod).exists()
+
+
+def test_one_import_name_at_the_top_of_site_packages(installed):
+    python, _, env, work, site = installed
+    assert not (site / "derive").exists() and not (site / "solvers").exists()
+    for name in ("derive", "solvers"):
+        proc = subprocess.run([str(python), "-c", f"import {name}"], env=env, cwd=work, capture_output=True, text=True)
+        assert proc.returncode != 0 and "No module named" in proc.stderr, (name, proc.stdout, proc.stderr)
+    _run([python, "-c", "from dmech import Model, compile, derive, solvers, euler_lagrange, TrajectoryProblem; "
+                        "assert derive.Model is Model and solvers.compile is compile"], env, work)
+
+
+def test_every_package_folder_is_in_the_distribution():
+    """Each folder of derive/ and solvers/ with an __init__.py is listed in pyproject's packages."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {"dmech"} | {"dmech." + ".".join(p.parent.relative_to(ROOT).parts) for pkg in PACKAGES
+                         for p in (ROOT / pkg).rglob("__init__.py")}
+    assert found == listed, (found - listed, listed - found)
+
+
+@pytest.mark.slow
+def test_editable_install_has_one_import_name(tmp_path):
+    """``pip install -e`` maps dmech.derive/dmech.solvers to the repository's folders; from a
+    folder outside the repository ``import solvers`` fails and the quick start runs."""
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    python = env_dir / "bin" / "python"
+    site = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               check=True, capture_output=True, text=True).stdout.strip())
+    parent = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
+    (site / "_dmech_test_parent.pth").write_text("\n".join(sorted(parent)) + "\n")
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "__pycache__", "*.so", "build",
+                                                             "docs", "notebooks", "generated", "demo_output"))
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-index",
+                    "--no-build-isolation", "-e", str(src)], check=True, capture_output=True, text=True)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = _clean_env(tmp_path) | {"DMECH_CACHE": str(tmp_path / "cache")}
+    out = _run([python, "-c", "import dmech, json; print(json.dumps([dmech.derive.__file__, dmech.solvers.__file__]))"],
+               env, work)
+    files = json.loads(out.splitlines()[-1])
+    assert [Path(f).parent for f in files] == [src / "derive", src / "solvers"]
+    proc = subprocess.run([str(python), "-c", "import solvers"], env=env, cwd=work, capture_output=True, text=True)
+    assert proc.returncode != 0 and "No module named" in proc.stderr
+    _run([python, "-c", readme_quick_start()], env, work)
 
 
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))

@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dmech import derive
+from dmech import solvers
+
 TITLE = "Discrete Euler–Lagrange / Lagrange–d'Alembert on R^n"
 ORDER = 10
 
@@ -13,8 +16,6 @@ ORDER = 10
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    from dmech import derive
-    from dmech import solvers
 
     lines = []
 

@@ -6,6 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dmech import solvers
+from dmech.derive import History, LinearRFDE, method_of_steps
+from dmech.derive.models import delayed_oscillator, hayes, hutchinson, negative_feedback
+
 TITLE = "Linear delay equations: mild solutions in M^p, variation of constants, stability"
 ORDER = 70
 
@@ -13,9 +17,6 @@ ORDER = 70
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    from dmech import solvers
-    from dmech.derive import method_of_steps
-    from dmech.derive.models import delayed_oscillator, hayes, negative_feedback
 
     lines = []
     ex = negative_feedback()
@@ -80,8 +81,6 @@ def run(outdir: Path) -> list[str]:
     # 4. issue 14: multiple roots, incommensurate delays, a nonlinear equation
     import sympy as sp
 
-    from dmech.derive import History, LinearRFDE
-    from dmech.derive.models import hutchinson
     spec = solvers.characteristic_roots(hy.model, {pa: -2.0, pb: -np.exp(-3.0)}, count=3)
     lines.append(f"Hayes a = -2, b = -e^-3: rightmost root {spec.roots[0].real:+.15f} with multiplicity "
                  f"{spec.multiplicities[0]} (exact: -3, double)")

@@ -7,14 +7,15 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from dmech import derive
+from dmech import solvers
+from dmech.derive import models as M
+
 TITLE = "Nonholonomic and degenerate systems: (±) discrete Lagrange–Dirac"
 ORDER = 30
 
 
 def run(outdir: Path) -> list[str]:
-    from dmech import derive
-    from dmech import solvers
-    from dmech.derive import models as M
 
     lines: list[str] = []
     h, steps = 0.01, 100_000

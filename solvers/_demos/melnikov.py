@@ -7,6 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dmech.derive import models
+from dmech.solvers import melnikov
+
 TITLE = "Melnikov analysis: subharmonics and non-integrability (Duffing well)"
 ORDER = 60
 
@@ -15,8 +18,6 @@ def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
     from scipy.special import ellipk
 
-    from dmech.derive import models
-    from dmech.solvers import melnikov
 
     ex = models.duffing_well()
     t0 = time.perf_counter()

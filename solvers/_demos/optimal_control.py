@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dmech import derive
+from dmech import solvers
+
 TITLE = "Trajectory optimisation: cart-pole swing-up (DMOC + Ipopt) and LQR tracking"
 ORDER = 40
 
@@ -13,8 +16,6 @@ ORDER = 40
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    from dmech import derive
-    from dmech import solvers
 
     t0 = time.perf_counter()
     ex = derive.models.cart_pole()

@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dmech import derive
+from dmech import solvers
+
 TITLE = "Sweeps at scale: double-pendulum energy-error map on a 2-worker Dask LocalCluster"
 ORDER = 90
 
@@ -30,8 +33,6 @@ def run(outdir: Path) -> list[str]:
     if missing:
         return [f"skipped: needs {', '.join(missing)} (pip install 'dmech[scale]')"]
 
-    from dmech import derive
-    from dmech import solvers
 
     ex = derive.models.double_pendulum()
     # tol 1e-11: above the residual's round-off floor for every start of the map (no warnings)

@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dmech import derive
+from dmech import solvers
+
 TITLE = "Lie groups: underwater vehicle, rigid body and the Munk moment (discrete Euler–Poincaré)"
 ORDER = 20
 
@@ -13,8 +16,6 @@ ORDER = 20
 def run(outdir: Path) -> list[str]:
     import matplotlib.pyplot as plt
 
-    from dmech import derive
-    from dmech import solvers
 
     lines = []
     ex = derive.models.underwater_vehicle()
