@@ -12,6 +12,7 @@ then this module; ``run_batch`` (``solvers/_batch.py``) uses the same layout and
 from __future__ import annotations
 
 import ctypes
+import os
 import time
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -94,9 +95,14 @@ class Simulator:
     # -- pickling: ship the CasADi Functions, re-open the library by content hash ---------------
     def __getstate__(self) -> dict:
         lib = self.library
-        return {"functions": self.functions, "backend": self.backend, "build": self._build,
-                "library": None if lib is None else {"folder": str(lib.folder), "hash": lib.manifest.get("hash"),
-                                                     "sources": library_sources(lib)}}
+        info = None
+        if lib is not None:
+            try:    # the C texts, so that a process without the entry rebuilds the same bytes quickly
+                sources = library_sources(lib)
+            except OSError:   # the cache entry was removed since: the receiver regenerates the C text
+                sources = None
+            info = {"folder": str(lib.folder), "hash": lib.manifest.get("hash"), "sources": sources}
+        return {"functions": self.functions, "backend": self.backend, "build": self._build, "library": info}
 
     def __setstate__(self, state: dict) -> None:
         self.functions = state["functions"]
@@ -109,10 +115,17 @@ class Simulator:
         if state["library"] is not None:
             info = state["library"]
             self.library = open_library(info["folder"], info["hash"])
-            if self.library is None:   # not on this machine (or altered): rebuild the same C text
-                src = dict(info["sources"])
-                self.library = build_sources(src.pop("name"), src.pop("source"), src.pop("header"),
-                                             directory=self._build.get("directory"), **src)
+            if self.library is None:   # not on this machine (or altered): build the same C here, once
+                directory = self._build.get("directory")
+                if directory is not None and not _writable_folder(directory):
+                    directory = None   # the sender's folder is not ours: this process's cache instead
+                if info["sources"] is not None:
+                    src = dict(info["sources"])
+                    self.library = build_sources(src.pop("name"), src.pop("source"), src.pop("header"),
+                                                 directory=directory, **src)
+                else:
+                    self.library = _build(self.functions, directory=directory,
+                                          cflags=self._build.get("cflags", DEFAULT_CFLAGS))
         self._prepare()
 
     def __repr__(self) -> str:
@@ -463,6 +476,16 @@ class Simulator:
         return A, B
 
 
+
+
+def _writable_folder(folder) -> bool:
+    """``folder`` exists (or can be made) and this process may write in it."""
+    path = Path(folder)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK | os.X_OK)
 
 
 #: Flags that let the compiler assume no NaN or inf exists, which would delete the driver's checks.

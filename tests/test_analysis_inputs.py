@@ -1,7 +1,7 @@
 """Unusual but legal inputs to the analysis tools: refused clearly, never a silent wrong answer.
 
 Lambert-W roots of scalar delay equations, the Melnikov period function near a separatrix and its
-input checks, and the RFDE solver's history and dense output (audit 2: A3, A4, A6, B6).
+input checks, and the RFDE solver's history and dense output.
 
 Duffing well H = y^2/2 - x^2/2 + x^4/4 = alpha in (-1/4, 0): T = 2 K(k) sqrt(2 - k^2) with
 alpha = (k^2 - 1)/(2 - k^2)^2 (Guckenheimer & Holmes 4.6). With p = 1 - k^2 (from the quadratic

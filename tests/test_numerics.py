@@ -204,7 +204,7 @@ def test_driver_template_is_package_data_and_compiles_alone(tmp_path):
                        capture_output=True, text=True)
 
 
-# -- driver robustness (C side of issue 10.2 / 10.3) -----------------------------------------------
+# -- driver robustness (C side) -----------------------------------------------
 FAST_MATH = ("-O2", "-ffast-math", "-fPIC", "-shared")
 
 

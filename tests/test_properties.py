@@ -1,4 +1,4 @@
-"""Property tests of input validation (issue 10): whatever a user passes to ``Model`` or
+"""Property tests of input validation: whatever a user passes to ``Model`` or
 ``Simulator.run``, dmech either accepts it and returns finite results, or raises one of its
 documented exceptions (ModelError/ValueError, TypeError, SolverError, MemoryError) — never a
 crash, a hang, another exception type or a NaN trajectory."""

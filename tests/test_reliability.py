@@ -1,4 +1,4 @@
-"""Trust under real use (issue 10): unusual but legal input, NaN and singular steps, threads,
+"""Trust under real use: unusual but legal input, NaN and singular steps, threads,
 processes, a hostile or read-only cache. Each test fails on the code before the fix."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Batches in compiled code, sweeps and save/load (issue 11.2–11.4), in this process.
+"""Batches in compiled code, sweeps and save/load, in this process.
 
 The cluster engine and pickling into other processes are in tests/test_scale_cluster.py.
 """
@@ -210,7 +210,7 @@ def _point_work(a, b):
 
 
 def test_embedded_sweep_of_a_callable_runs_on_worker_processes():
-    """The embedded engine sends a picklable callable's tasks to spawned processes (issue 11.3):
+    """The embedded engine sends a picklable callable's tasks to spawned processes:
     the numbers equal an in-process run (workers=1), computed in the worker processes."""
     import os
 
@@ -258,7 +258,7 @@ def test_batch_of_a_non_autonomous_model_starts_every_clock_at_t0():
 def test_short_run_is_lazy_yet_identical_and_verbose_runs_match(dp, sims, capsys):
     """A short C run (one call of <name>_simulate_packed, fields made on first access) equals the
     chunked path that verbose=True takes, bit for bit; it pickles as a plain Trajectory; and
-    verbose=True shows progress for run and run_batch (issue 15.6)."""
+    verbose=True shows progress for run and run_batch."""
     import pickle
 
     ex, _ = dp
@@ -282,7 +282,7 @@ def test_short_run_is_lazy_yet_identical_and_verbose_runs_match(dp, sims, capsys
 
 def test_initial_states_are_computed_in_c_for_runs_and_batches(dp, sims, monkeypatch):
     """A short run and a batch from initial data compute the initial state inside the compiled
-    entry points (no call of the CasADi init Function from Python, issue 11.1), with the same
+    entry points (no call of the CasADi init Function from Python), with the same
     numbers and the same refusals as before."""
     import copy
 
@@ -311,7 +311,7 @@ def test_initial_states_are_computed_in_c_for_runs_and_batches(dp, sims, monkeyp
 
 
 def test_batch_round_off_warning_once_per_simulator(dp):
-    """tol below round-off: a batch warns once per simulator (issue 15.6), like run()."""
+    """tol below round-off: a batch warns once per simulator, like run()."""
     import warnings
 
     ex, eqs = dp

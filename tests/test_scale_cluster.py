@@ -1,5 +1,5 @@
 """Sweeps on a real dask.distributed LocalCluster (2 worker processes) and simulators pickled
-into fresh processes (issue 11.3). One cluster for the module; small work."""
+into fresh processes. One cluster for the module; small work."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Sweep and batch inputs that used to give silent wrong answers or confusing refusals (audit 3):
+"""Sweep and batch inputs that used to give silent wrong answers or confusing refusals:
 ragged or inconsistent results (A2), two grid names for one quantity (A3), and g0 given as its
 (3, 3) matrix in run_batch and sweep (C). Embedded engine only; small work."""
 from __future__ import annotations

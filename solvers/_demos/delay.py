@@ -78,7 +78,7 @@ def run(outdir: Path) -> list[str]:
     axs[1].set_xlabel("Re lambda"); axs[1].set_ylabel("Im lambda"); axs[1].set_title("characteristic roots")
     fig.tight_layout(); fig.savefig(outdir / "delay_oscillator.png", dpi=110); plt.close(fig)
 
-    # 4. issue 14: multiple roots, incommensurate delays, a nonlinear equation
+    # 4. multiple roots, incommensurate delays, a nonlinear equation
     import sympy as sp
 
     spec = solvers.characteristic_roots(hy.model, {pa: -2.0, pb: -np.exp(-3.0)}, count=3)
