@@ -1,4 +1,4 @@
-"""Periodically perturbed planar Hamiltonian systems (DESIGN.md section 1.4): the symbolic model.
+"""Periodically perturbed planar Hamiltonian systems (docs/melnikov.md): the symbolic model.
 
     x' = J grad H(x) + eps g(x, theta),  theta = nu t,  J = [[0, 1], [-1, 0]],
 
@@ -6,7 +6,7 @@ with g 2*pi-periodic in theta. :class:`PlanarHamiltonian` is plain data plus val
 problem reported at once in one :class:`ModelError`); :meth:`PlanarHamiltonian.fourier_modes`
 expands g in Fourier modes of theta, symbolically when g is a trigonometric polynomial in theta.
 The numerics (orbit family, period function, Melnikov functions, verdicts) live in
-``solvers._melnikov``.
+``dmech.solvers.planar_hamiltonian``.
 """
 from __future__ import annotations
 

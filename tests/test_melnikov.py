@@ -1,4 +1,4 @@
-"""Melnikov analysis (DESIGN.md 1.4) against closed forms, identities and the dynamics.
+"""Melnikov analysis (docs/melnikov.md) against closed forms, identities and the dynamics.
 
 Duffing normalisation (Guckenheimer & Holmes §4.6): H = y^2/2 - x^2/2 + x^4/4, right well,
 x^k(t) = sqrt(2/(2-k^2)) dn(t/sqrt(2-k^2), k) (x^k(0) = the rightmost point, our section),
@@ -16,6 +16,8 @@ from scipy.optimize import brentq
 from scipy.special import ellipe, ellipk, iv
 
 from dmech import solvers
+from dmech.solvers.planar_hamiltonian._family import OrbitFamily
+from dmech.solvers.planar_hamiltonian._integrability import hypotheses
 from dmech.solvers.planar_hamiltonian._tail import accumulation_verdict
 from dmech.derive import ModelError, PlanarHamiltonian, models
 
@@ -117,7 +119,7 @@ def test_shooting_converges_to_predicted_orbit(duffing):
 def test_duffing_verdict(duffing):
     # g has the single theta-mode j = 1: M^{m/l} is non-constant only for m = 1, and the resonances
     # l/1 accumulate only at the separatrix (T -> infinity). So no alpha* inside the family is an
-    # accumulation point of resonances with non-constant M^{m/l} (DESIGN.md 1.4): the theorem
+    # accumulation point of resonances with non-constant M^{m/l} (docs/melnikov.md): the theorem
     # does not apply, although M^{1/2} is non-constant (subharmonics exist).
     v = duffing.verdict(l_max=5, m_max=5)
     assert v.status == "does not apply" and all(c.ok for c in v.hypotheses.values())
@@ -166,7 +168,7 @@ def test_numerical_fourier_modes_bessel():
     amp = 2 * iv(1, 1.0) * GAMMA * math.sqrt(2) * math.pi * NU / math.cosh(2 * math.pi * c["Kp"] / c["K"])
     assert abs(sub.coefficients[1] - (-0.5j * amp)) < 1e-10 * amp
     assert abs(sub.coefficients[0]) < 1e-10 * sub.scale      # int y dt = 0 over a period
-    # Issue 14.3: the accumulation condition. g = a phi(theta), phi = e^{cos theta} (phi_m = I_m(1) != 0):
+    # The accumulation condition. g = a phi(theta), phi = e^{cos theta} (phi_m = I_m(1) != 0):
     # c_m = m phi_m P_l, and from the Fourier series of dn, at T = 2 pi l/(m nu):
     # c_m = -i m^2 I_m(1) gamma sqrt(2) pi nu sech(l pi K'/K) (for m = 1 the cos-forcing formula above).
     for z in A.resonances(pairs=[(11, 5), (15, 7), (19, 9)]):
@@ -181,7 +183,7 @@ def test_numerical_fourier_modes_bessel():
 
 
 def test_accumulation_pendulum_rational_forcing_against_direct_quadrature():
-    """Issue 14.3: g = (0, gamma/(2 + cos theta)) on the pendulum (phi_j = (sqrt3 - 2)^|j| / sqrt3, all non-zero;
+    """g = (0, gamma/(2 + cos theta)) on the pendulum (phi_j = (sqrt3 - 2)^|j| / sqrt3, all non-zero;
     the orbits have odd harmonics only, so only resonances with odd l carry c_m). The coefficients c_m of
     M^{m/l} for m = 5, 7 against a direct quadrature of M^{m/l}(tau) at 4m phases (scipy DOP853, one period)."""
     from scipy.integrate import solve_ivp
@@ -214,9 +216,9 @@ def test_accumulation_fails_for_stated_reasons():
     phi = sp.exp(sp.cos(th))
     mod = PlanarHamiltonian(m.x, m.hamiltonian, perturbation=(x2 * phi, (x1 - x1**3) * phi + gam * sp.cos(th)),
                             frequency=m.frequency, theta=th, params=m.params, name="duffing_tangent")
-    A = solvers.melnikov(mod, ex.params, ex.centre, backend="vm")
+    family = OrbitFamily(mod, ex.params, ex.centre, backend="vm")
     # the part of the verdict this decides (reached once M^(1/l) is found non-constant; symbolic, no orbits)
-    v = accumulation_verdict(A, A.hypotheses(samples=2), [], mod.infinite_modes()[1])
+    v = accumulation_verdict(family, hypotheses(family, samples=2), [], mod.infinite_modes()[1])
     assert v.status == "does not apply" and "grad H . a = 0" in v.statement and not v.hypotheses["A2"].ok
     for g, why in (((0, gam * sp.exp(x1 * sp.cos(th))), "mixes x and theta"),
                    ((gam * sp.exp(sp.cos(th)), gam * sp.exp(sp.sin(th))), "not one vector a(x) times one function")):
@@ -227,7 +229,7 @@ def test_accumulation_fails_for_stated_reasons():
 
 
 def test_infinitely_many_modes_decided_symbolically():
-    """Issue 14.3: z = e^{i theta}; a trigonometric polynomial is a Laurent polynomial in z. e^{cos theta} ->
+    """z = e^{i theta}; a trigonometric polynomial is a Laurent polynomial in z. e^{cos theta} ->
     exp(z/2 + 1/(2z)) (not rational), 1/(2 + cos theta) -> 2z/(z^2 + 4z + 1) (poles off 0, infinity): infinitely
     many modes (their coefficients 2 I_j(1) and (-1)^j 2 (2 - sqrt3)^j / sqrt3 are indeed all non-zero)."""
     ex = models.duffing_well()
@@ -300,7 +302,7 @@ def test_queries_outside_the_family_are_refused(duffing):
 
 
 def test_queries_run_no_sympy_and_everything_pickles(duffing, tmp_path):
-    """Issues 11.1 (no sympy in the query paths), 10.10 (errors and compiled analyses pickle), 10.5 (strings)."""
+    """No sympy in the query paths; errors and compiled analyses pickle; strings are refused."""
     import pickle
     import sys
 
@@ -328,7 +330,7 @@ def test_queries_run_no_sympy_and_everything_pickles(duffing, tmp_path):
 
 
 def test_first_integral_obstruction_is_a_separate_statement(duffing):
-    """Issue 14.1: with damping every M^{m/l} has the mean c0 = -m delta J1 != 0 and the resonances are dense
+    """With damping every M^{m/l} has the mean c0 = -m delta J1 != 0 and the resonances are dense
     (T' > 0): Motonaga & Yagasaki exclude first integrals analytic in eps tending to a function of H. The
     Bogoyavlenskij verdict is unchanged ("does not apply")."""
     v = duffing.verdict(l_max=5, m_max=5)
@@ -347,7 +349,7 @@ def test_first_integral_obstruction_is_a_separate_statement(duffing):
     assert fi0.status == "does not apply" and not fi0.hypotheses["F3"].ok and fi0.hypotheses["F2"].ok
 
 
-# -- the homoclinic Melnikov function (issue 14.2) --------------------------------------------------
+# -- the homoclinic Melnikov function ---------------------------------------------------------------
 def test_homoclinic_duffing_closed_form_and_manifold_splitting(duffing):
     """G&H 4.5 normalisation: q0(t) = (sqrt2 sech t, -sqrt2 sech t tanh t), q0(0) = (sqrt2, 0) on our section,
     M(tau) = int grad H(q0) . g(q0, nu t + tau) dt = -4 delta/3 + sqrt2 gamma pi nu sech(pi nu/2) sin tau
@@ -391,7 +393,7 @@ def test_homoclinic_needs_a_saddle():
 
 
 def test_resonance_scan_progress_is_opt_in(duffing, capsys):
-    """Issue 15.6: resonances(verbose=True) shows a tqdm bar (the Newton iterations of the scan); default silent."""
+    """resonances(verbose=True) shows a tqdm bar (the Newton iterations of the scan); default silent."""
     pytest.importorskip("tqdm")
     quiet = duffing.resonances(l_max=3, m_max=3)
     assert capsys.readouterr().err == ""

@@ -1,4 +1,4 @@
-"""Periodically perturbed planar Hamiltonian systems for the Melnikov analysis (DESIGN.md 1.4).
+"""Periodically perturbed planar Hamiltonian systems for the Melnikov analysis (docs/melnikov.md).
 
 Each function returns a :class:`MelnikovExample`: the model, example parameter values, a centre
 guess and (where the family has no separatrix) the range of energies to analyse. Nothing here is a

@@ -4,9 +4,9 @@
 orbits and its period function, resonances and subharmonic Melnikov functions, the homoclinic
 Melnikov function and the integrability verdicts.
 """
-from ._analysis import (Check, FamilyEnd, FirstIntegralObstruction, HomoclinicMelnikov, ManifoldSplitting,
-                        MelnikovAnalysis, MelnikovError, PeriodicOrbit, Resonance, SubharmonicMelnikov, Verdict,
-                        melnikov)
+from ._analysis import MelnikovAnalysis, melnikov
+from ._results import (Check, FamilyEnd, FirstIntegralObstruction, HomoclinicMelnikov, ManifoldSplitting, MelnikovError,
+                       PeriodicOrbit, Resonance, SubharmonicMelnikov, Verdict)
 
 __all__ = ["melnikov", "MelnikovAnalysis", "MelnikovError", "Resonance", "SubharmonicMelnikov", "PeriodicOrbit",
            "Verdict", "Check", "FamilyEnd", "FirstIntegralObstruction", "HomoclinicMelnikov", "ManifoldSplitting"]

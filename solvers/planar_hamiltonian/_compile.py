@@ -13,7 +13,7 @@ grad H . g_j(x) e^{i j nu t} dt the Fourier components of the Melnikov integrand
 integral of div g_0 over the enclosed region (Gauss–Legendre in the radial direction; for
 Green's theorem), S = int |grad H| sum_j |g_j| dt (a scale for "is M constant / zero").
 Integration: fixed-step explicit Runge–Kutta of order 8 (the 12-stage DOP853 tableau of
-Hairer–Nørsett–Wanner, see ``solvers._rk8``, used here without its error estimator), N steps in a ``mapaccum``, generated as C.
+Hairer–Nørsett–Wanner, see ``._rk8``, used here without its error estimator), N steps in a ``mapaccum``, generated as C.
 """
 from __future__ import annotations
 
@@ -232,7 +232,7 @@ def build_melnikov_functions(model, *, steps: int = 400, shoot_steps: int = 1600
         lib = build_library(funcs, f"{model.name}_melnikov",
                             manifest={"scheme": "melnikov orbit family (RK8 in the flow angle)",
                                       "steps": steps, "shoot_steps": shoot_steps, "modes": list(orders),
-                                      "reference": "DESIGN.md 1.4"})
+                                      "reference": "docs/melnikov.md"})
         funcs = [lib.external(fn.name()) for fn in funcs]
     elif backend != "vm":
         raise ValueError(f"backend must be 'c' or 'vm', got {backend!r}")
