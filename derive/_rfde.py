@@ -3,7 +3,7 @@
     x'(t) = L x_t + f(t),   L phi = A0 phi(0) + sum_j A_j phi(-r_j) + sum_k int_{-w_k}^0 B_k(theta) phi(theta) dtheta
 
 with initial data in M^p = K^n x L^p([-r, 0), K^n): a value at 0 given separately from an L^p
-function (discontinuities allowed). See DESIGN.md section 1.5 (Nishiguchi, EJQTDE 2023 No. 32).
+function (discontinuities allowed). See docs/delay_equations.md (Nishiguchi, EJQTDE 2023 No. 32).
 
 This module is sympy only. It holds the model (:class:`LinearRFDE`), the initial data
 (:class:`History`), the characteristic matrix, and an exact method-of-steps solver for point
@@ -11,6 +11,9 @@ delays with piecewise exponential-polynomial histories and forcing (:func:`metho
 """
 from __future__ import annotations
 
+import functools
+import hashlib
+import warnings
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -95,7 +98,7 @@ def _branch(expr: sp.Basic, var: sp.Symbol, at) -> sp.Basic:
     return rec(sp.sympify(expr))
 
 
-def _split(exprs: sp.Matrix, var: sp.Symbol, lo, hi) -> list[tuple[sp.Expr, sp.Expr, sp.Matrix]]:
+def split_pieces(exprs: sp.Matrix, var: sp.Symbol, lo, hi) -> list[tuple[sp.Expr, sp.Expr, sp.Matrix]]:
     """Pieces (a, b, smooth expressions) of a piecewise-defined column on [lo, hi)."""
     cuts = [lo, *[p for e in exprs for p in breakpoints(e, var) if p.is_number and lo < p < hi], hi]
     cuts = sorted(set(cuts), key=float)
@@ -104,6 +107,12 @@ def _split(exprs: sp.Matrix, var: sp.Symbol, lo, hi) -> list[tuple[sp.Expr, sp.E
         mid = (a + b) / 2
         out.append((a, b, exprs.applyfunc(lambda e: _branch(e, var, mid))))
     return out
+
+
+def content_digest(*parts) -> str:
+    """SHA-256 of the ``srepr`` of sympy objects: a cache key that is equal exactly when the content is
+    (symbols with their assumptions), cheap to hash and compare, and the same in every process."""
+    return hashlib.sha256(sp.srepr(parts).encode()).hexdigest()
 
 
 # -- initial data in M^p ---------------------------------------------------------------------------
@@ -182,10 +191,19 @@ class History:
 
     def pieces(self, r) -> list[tuple[sp.Expr, sp.Expr, sp.Matrix]]:
         """The segment as smooth pieces (a, b, expressions in theta) covering [-r, 0)."""
-        return _split(self.segment, self.theta, -_rational(r), sp.S.Zero)
+        return split_pieces(self.segment, self.theta, -_rational(r), sp.S.Zero)
 
     def free_symbols(self) -> set:
         return set().union(*[e.free_symbols for e in (*self.value0, *self.segment)]) - {self.theta}
+
+    @functools.cached_property
+    def content_key(self) -> str:
+        """A digest of everything that defines this history: equal keys, equal histories.
+
+        Caches of the numerical solvers are keyed by it (never by ``id``, which is reused once an
+        object is garbage collected).
+        """
+        return content_digest("History", self.value0, self.segment, self.theta)
 
 
 # -- the model -------------------------------------------------------------------------------------
@@ -302,7 +320,7 @@ class LinearRFDE:
                                 "add them to params= (the kernel's variable is theta)")
             elif w.is_number and w > 0:
                 for (i, jj), b in zip(((i, jj) for i in range(Bk.rows) for jj in range(Bk.cols)), Bk):
-                    msg = _integrability_problem(b, th, w)
+                    msg = integrability_problem(b, th, w)
                     if msg:
                         problems.append(f"distributed[{k}] kernel B[{i},{jj}] = {b} {msg}")
             dist.append((Bk.applyfunc(_exact), th, w))
@@ -343,6 +361,16 @@ class LinearRFDE:
             problems.append(f"{what} = {r} is not positive")
 
     # -- derived quantities -------------------------------------------------------------------
+    @functools.cached_property
+    def content_key(self) -> str:
+        """A digest of everything that defines this model: equal keys, equal models.
+
+        Caches of the numerical solvers (compiled solvers, characteristic functions) are keyed by
+        it (never by ``id``, which is reused once an object is garbage collected).
+        """
+        return content_digest("LinearRFDE", self.name, self.A0, self.delays, self.distributed, self.forcing, self.t,
+                              self.params)
+
     @property
     def has_forcing(self) -> bool:
         return any(e != 0 for e in self.forcing)
@@ -412,11 +440,11 @@ class LinearRFDE:
         return f"LinearRFDE({self.name!r}, {', '.join(parts)})"
 
 
-def _integrability_problem(b: sp.Expr, th: sp.Symbol, w) -> str | None:
+def integrability_problem(b: sp.Expr, th: sp.Symbol, w) -> str | None:
     """None if b is integrable on [-w, 0] (as far as sympy can tell), else why not."""
     if not b.free_symbols <= {th}:
         return None  # depends on parameters: checked again at the values used (solvers' parameter binding)
-    pieces = _split(sp.Matrix([b]), th, -w, sp.S.Zero)
+    pieces = split_pieces(sp.Matrix([b]), th, -w, sp.S.Zero)
     for a, c, e in pieces:
         e = e[0]
         try:
@@ -496,8 +524,6 @@ def _params_alias(params, values, where: str):
     if values is None:
         no_strings(list(dict(params or {}).values()), f"{where} params")
         return params
-    import warnings
-
     warnings.warn(f"{where}(values=...) is deprecated; use params=, as everywhere in dmech", DeprecationWarning,
                   stacklevel=3)
     if params is not None:

@@ -1,5 +1,8 @@
 """Linear RFDEs: model validation, exact method of steps, the compiled collocation solver."""
 import math
+import os
+import pickle
+import sys
 
 import numpy as np
 import pytest
@@ -199,7 +202,7 @@ def test_compiled_once_for_all_steps_and_parameters():
     assert derive.LinearRFDE is LinearRFDE and step_history().value0[0] == 1
 
 
-# -- strings, pickling, per-call overhead (issues 10.5, 10.10, 11.1) ------------------------------
+# -- strings, pickling, per-call overhead ------------------------------
 def test_strings_are_refused_not_evaluated(tmp_path):
     target = tmp_path / "pwned"
     payload = f"__import__('pathlib').Path({str(target)!r}).write_text('x')"
@@ -227,7 +230,6 @@ def test_strings_are_refused_not_evaluated(tmp_path):
 
 
 def test_errors_and_compiled_solvers_pickle():
-    import pickle
     e = solvers.RFDEError("non-finite values at step 3")
     e2 = pickle.loads(pickle.dumps(e))
     assert type(e2) is solvers.RFDEError and str(e2) == str(e)
@@ -242,8 +244,6 @@ def test_errors_and_compiled_solvers_pickle():
 
 def _sympy_frames(f):
     """Calls into sympy (by source file) while f() runs."""
-    import os
-    import sys
     hits = []
     tag = os.sep + "sympy" + os.sep
 
@@ -259,14 +259,14 @@ def _sympy_frames(f):
 
 
 def test_repeated_solve_runs_no_sympy():
-    """Issue 11.1: the binding, mesh and history term are prepared once; a repeated solve is the C loop."""
+    """The binding, mesh and history term are prepared once; a repeated solve is the C loop."""
     ex = hayes(forced=True)
     solvers.solve_rfde(ex.model, ex.history, 2, 1 / 8, ex.params)
     assert _sympy_frames(lambda: solvers.solve_rfde(ex.model, ex.history, 2, 1 / 8, ex.params)) == []
     assert _sympy_frames(lambda: solvers.solve_rfde(ex.model, ex.history, 5, 1 / 8, ex.params)) == []  # other T
 
 
-# -- incommensurate delays (issue 14.6) -----------------------------------------------------------
+# -- incommensurate delays -----------------------------------------------------------
 def test_incommensurate_delays_order_six_with_breaking_points():
     """x' = -x(t-1) - x(t-sqrt2)/2, history (1 at 0, e^theta/2 before): x jumps at 0, so x' jumps at 1 and sqrt2,
     x'' at 2, 1 + sqrt2, 2 sqrt2, ...; all are mesh points. Against the exact method of steps (sympy, with sqrt 2)."""
@@ -306,7 +306,6 @@ def test_incommensurate_delays_on_the_stability_boundary():
     # the preparation is memoised: a repeated solve runs no sympy; solutions pickle
     pv = {a: a_star}  # (building a dict keyed by a Symbol calls sympy's __hash__)
     assert _sympy_frames(lambda: solvers.solve_rfde_general(m, hist, 60, 1 / 32, pv)) == []
-    import pickle
     back = pickle.loads(pickle.dumps(sol))
     tt = np.array([-0.7, 0.3, 59.9])
     assert np.array_equal(back(tt), sol(tt))

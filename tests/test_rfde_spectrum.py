@@ -1,4 +1,6 @@
 """Characteristic roots (Lambert W, pseudospectral + Newton), stability verdicts and charts."""
+import warnings
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -6,8 +8,8 @@ from scipy.optimize import brentq
 
 from dmech import derive
 from dmech import solvers
-from dmech.derive import ModelError
-from dmech.derive.models import delayed_oscillator, hayes, negative_feedback
+from dmech.derive import ModelError, NonlinearRFDE
+from dmech.derive.models import delayed_oscillator, hayes, hutchinson, negative_feedback
 
 a, b, c, k = sp.symbols("a b c k", real=True)
 
@@ -116,7 +118,7 @@ def test_chart_for_the_distributed_example_and_bad_bracket():
         solvers.lambert_roots(0, 1, 0)
 
 
-# -- multiple roots (issue 14.4) -----------------------------------------------------------------
+# -- multiple roots -----------------------------------------------------------------------------
 def test_double_real_root_is_found_with_its_multiplicity():
     """x' = a x + b x(t-1), a = -2, b = -e^{-3}: f = lam + 2 + e^{-3} e^{-lam}, f(-3) = f'(-3) = 0 (double).
 
@@ -148,9 +150,8 @@ def test_bogdanov_takens_point_of_hayes():
     assert abs(chart.abscissa[0, 0]) < 1e-12
 
 
-# -- nonlinear equations: linearised stability (issue 14.7) --------------------------------------
+# -- nonlinear equations: linearised stability --------------------------------------------------
 def test_hutchinson_linearised_stability_loses_stability_at_r_tau_pi_over_2():
-    from dmech.derive.models import hutchinson
     ex = hutchinson()
     r, tau, K = ex.model.params
     lin = ex.model.linearisation([K])          # derived symbolically: y' = -r y(t - tau)
@@ -168,8 +169,6 @@ def test_hutchinson_linearised_stability_loses_stability_at_r_tau_pi_over_2():
 
 
 def test_nonlinear_rfde_bad_input():
-    from dmech.derive import NonlinearRFDE
-    from dmech.derive.models import hutchinson
     ex = hutchinson()
     with pytest.raises(ModelError, match=r"no real isolated solution in the box \[\(3, 5\)\]"):
         solvers.linearised_stability(ex.model, ex.params, box=[(3, 5)])
@@ -186,9 +185,7 @@ def test_nonlinear_rfde_bad_input():
 
 
 def test_params_keyword_and_deprecated_values_alias():
-    """Issue 15.4: params= everywhere; values= still works for one release with a DeprecationWarning."""
-    import warnings
-    from dmech.derive.models import hutchinson
+    """params= everywhere; values= still works for one release with a DeprecationWarning."""
     ex = hutchinson()
     r, tau, K = ex.model.params
     vals = {r: 1.0, tau: 1.5, K: 2.0}
@@ -212,7 +209,7 @@ def test_params_keyword_and_deprecated_values_alias():
 
 
 def test_stability_chart_progress_is_opt_in(capsys):
-    """Issue 15.6: verbose=True shows a tqdm bar over the chart's rows; the default is silent."""
+    """verbose=True shows a tqdm bar over the chart's rows; the default is silent."""
     pytest.importorskip("tqdm")
     ex = hayes()
     a, b = ex.model.params

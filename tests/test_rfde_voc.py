@@ -72,7 +72,7 @@ def test_mp_norm_and_grid_checks():
 
 
 def test_mp_norm_of_a_fine_riemann_sum_does_not_depend_on_the_grid():
-    """Issue 14.5: with Riemann cells (1/128) finer than the grid cells (1/16) the staircase used to be
+    """With Riemann cells (1/128) finer than the grid cells (1/16) the staircase used to be
     sampled at Gauss nodes only (norm 18 % low at Q = 512); now its jumps are cell edges."""
     ex = negative_feedback(forced=True)
     h, t = 1 / 16, 2.0

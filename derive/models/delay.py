@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import sympy as sp
 
-from dmech.derive._rfde import History, LinearRFDE
+from dmech.derive._rfde import History, LinearRFDE, NonlinearRFDE
 
 __all__ = ["DelayExample", "negative_feedback", "hayes", "delayed_oscillator", "step_history", "NonlinearExample",
            "hutchinson"]
@@ -18,7 +18,7 @@ __all__ = ["DelayExample", "negative_feedback", "hayes", "delayed_oscillator", "
 class NonlinearExample(NamedTuple):
     """A nonlinear RFDE (derive.NonlinearRFDE) with example parameter values."""
 
-    model: object
+    model: NonlinearRFDE
     params: dict
     description: str = ""
 
@@ -114,8 +114,6 @@ def hutchinson() -> NonlinearExample:
     Equilibria 0 (unstable: lambda = r) and K; the linearisation at K is y' = -r y(t - tau),
     asymptotically stable iff r tau < pi/2 (a Hopf bifurcation at r tau = pi/2).
     """
-    from dmech.derive._rfde import NonlinearRFDE
-
     u, ud = sp.symbols("u u_tau", real=True)
     r, tau, K = sp.symbols("r tau K", positive=True)
     model = NonlinearRFDE(x=[u], delays=[(tau, [ud])], rhs=[r * u * (1 - ud / K)], params=[r, tau, K], name="hutchinson")

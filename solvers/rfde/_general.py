@@ -24,7 +24,6 @@ solve is the C loop and the wrapping of its output.
 from __future__ import annotations
 
 import ctypes
-import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -36,85 +35,38 @@ from dmech.derive._errors import no_strings
 from dmech.derive._model import ModelError
 from dmech.derive._rfde import History, LinearRFDE, breakpoints
 
-from dmech.solvers.native._codegen import build_library
+from dmech.solvers._cache import BoundedCache
+from dmech.solvers._checks import positive_int
 from dmech.solvers._params import real_array
-from ._solver import RFDEError, _bind, _history_functions, _history_values, collocation
+from dmech.solvers.native._codegen import build_library
+from dmech.solvers.native._templates import render
+from ._solver import RFDEError, bind_values, check_h_T, collocation, fill_history, numeric_history
 
 __all__ = ["solve_rfde_general", "GeneralRFDESolution", "breaking_points"]
 
 STENCIL = 6     # Lagrange nodes for delayed values (degree 5: order 6)
 MAX_ORDER = 6   # breaking points tracked up to this derivative order
 
-_KERNEL = r"""
-/* dmech: Gauss collocation step loop for linear RFDEs with arbitrary point delays (model independent). */
-#include <math.h>
-#include <string.h>
-
-/* Per step k: Yd_j[i] = sum_q w[k,j,i,q] X[base[k,j,i] + q] (delayed values from the mesh, zero weights
-   where the history supplies them through HF), K = G x_k + Minv HF_k + sum_j B_j Yd_j,
-   x_{k+1} = x_k + h_k sum_l b_l K_l. Matrices are row-major, one set per distinct step size (hidx).
-   Returns -1, or the first step with a non-finite value. */
-long long dmech_rfde_general_run(long long N, long long n, long long s, long long J, long long Q,
-    const double* h, const long long* hidx, const double* G, const double* B, const double* Minv,
-    const double* HF, const long long* base, const double* w, const double* b, const double* x0,
-    double* X, double* K, double* Yd, double* v) {
-  long long k, j, i, q, a, c, l, sn = s * n;
-  memcpy(X, x0, sizeof(double) * n);
-  for (k = 0; k < N; ++k) {
-    const double* Gk = G + hidx[k] * sn * n;
-    const double* Mk = Minv + hidx[k] * sn * sn;
-    const double* xk = X + k * n;
-    double* Kk = K + k * sn;
-    for (a = 0; a < sn; ++a) {
-      double acc = 0.0;
-      for (c = 0; c < n; ++c) acc += Gk[a * n + c] * xk[c];
-      for (c = 0; c < sn; ++c) acc += Mk[a * sn + c] * HF[k * sn + c];
-      Kk[a] = acc;
-    }
-    for (j = 0; j < J; ++j) {
-      const double* Bj = B + (hidx[k] * J + j) * sn * sn;
-      for (i = 0; i < s; ++i) {
-        long long bi = base[(k * J + j) * s + i];
-        const double* wi = w + ((k * J + j) * s + i) * Q;
-        for (c = 0; c < n; ++c) {
-          double acc = 0.0;
-          if (bi >= 0) for (q = 0; q < Q; ++q) acc += wi[q] * X[(bi + q) * n + c];
-          Yd[i * n + c] = acc;
-        }
-      }
-      for (a = 0; a < sn; ++a) {
-        double acc = 0.0;
-        for (c = 0; c < sn; ++c) acc += Bj[a * sn + c] * Yd[c];
-        Kk[a] += acc;
-      }
-    }
-    for (c = 0; c < n; ++c) {
-      double acc = xk[c];
-      for (l = 0; l < s; ++l) acc += h[k] * b[l] * Kk[l * n + c];
-      X[(k + 1) * n + c] = acc;
-      if (!isfinite(acc)) return k;
-    }
-  }
-  (void) v;
-  return -1;
-}
-"""
-
-_LIB: dict = {}
+_KERNEL: BoundedCache = BoundedCache(1)   # the compiled kernel, by its C text
 
 
 def _kernel():
-    if "run" not in _LIB:
-        xs = ca.SX.sym("x")
-        lib = build_library([ca.Function("dmech_rfde_general_id", [xs], [xs])], "dmech_rfde_general",
-                            extra_sources={"dmech_rfde_general_run.c": _KERNEL},
-                            manifest={"scheme": "Gauss collocation for linear RFDEs with arbitrary point delays",
-                                      "reference": "DESIGN.md section 1.5"})
-        f = lib.cdll.dmech_rfde_general_run
-        f.restype = ctypes.c_longlong
-        f.argtypes = [ctypes.c_longlong] * 5 + [ctypes.c_void_p] * 14
-        _LIB["run"], _LIB["lib"] = f, lib
-    return _LIB["run"]
+    """The model-independent C step loop (template ``rfde_general_kernel.c``), compiled once."""
+    source = render("rfde_general_kernel.c")
+    return _KERNEL.get(source, lambda: _build_kernel(source))
+
+
+def _build_kernel(source: str):
+    xs = ca.SX.sym("x")
+    lib = build_library([ca.Function("dmech_rfde_general_id", [xs], [xs])], "dmech_rfde_general",
+                        extra_sources={"dmech_rfde_general_run.c": source},
+                        manifest={"scheme": "Gauss collocation for linear RFDEs with arbitrary point delays",
+                                  "reference": "docs/delay_equations.md"})
+    f = lib.cdll.dmech_rfde_general_run
+    f.restype = ctypes.c_longlong
+    f.argtypes = [ctypes.c_longlong] * 5 + [ctypes.c_void_p] * 14
+    f.library = lib   # keeps the library loaded as long as the function is cached
+    return f
 
 
 def breaking_points(model: LinearRFDE, history: History, T: float, values: Mapping) -> list[tuple[float, int]]:
@@ -185,7 +137,7 @@ class GeneralRFDESolution:
 
     def __post_init__(self):
         if self.history_functions is None and self.history is not None:
-            self.history_functions = _history_functions(self.history, self.values, sp.nsimplify(self.r),
+            self.history_functions = numeric_history(self.history, self.values, sp.nsimplify(self.r),
                                                         self.history.n)
 
     def __reduce__(self):  # the history's numpy functions are lambdified closures: rebuilt on load
@@ -204,7 +156,7 @@ class GeneralRFDESolution:
             bad = flat[~(flat >= -self.r)][0]
             raise ValueError(f"t = {bad} is outside [-r, T] = [{-self.r}, {self.t[-1]}]: the history is defined "
                              "on [-r, 0] only")
-        neg = _history_values(self.history_functions, flat, out)
+        neg = fill_history(self.history_functions, flat, out)
         pos = ~neg
         if pos.any():
             k = np.clip(np.searchsorted(self.t, flat[pos], side="right") - 1, 0, len(self.coef) - 1)
@@ -249,39 +201,39 @@ def solve_rfde_general(model: LinearRFDE, history: History, T: float, h: float, 
     ModelError
         Distributed delays, h too large, bad parameters.
     """
+    if not isinstance(model, LinearRFDE):
+        raise TypeError(f"solve_rfde_general expects a derive.LinearRFDE, got {type(model).__name__}")
+    stages = positive_int(stages, "stages")
     try:
-        key = (id(model), id(history), float(h), float(T), stages,
-               frozenset((getattr(k, "name", k), v) for k, v in (params or {}).items()))
-        prep = _PREP.get(key)
-    except (TypeError, ValueError):
-        key, prep = None, None
-    if prep is None or prep["model"] is not model or prep["history"] is not history:
-        prep = _prepare(model, history, T, h, params, stages)
-        if key is not None:
-            _PREP[key] = prep
-            if len(_PREP) > 32:
-                _PREP.pop(next(iter(_PREP)))
-    return _run(prep)
+        # parameter values with their types: True == 1 as a key, but a bool is refused as a value
+        key = (model.content_key, history.content_key, h, T, type(h), type(T), stages,
+               frozenset((getattr(k, "name", k), type(v), v) for k, v in (params or {}).items()))
+        hash(key)
+    except (TypeError, AttributeError):   # unhashable values, or not a History: no memo
+        return _run(_prepare(model, history, T, h, params, stages))
+    return _run(_PREP.get(key, lambda: _prepare(model, history, T, h, params, stages)))
 
 
-_PREP: dict = {}
+_PREP: BoundedCache[dict] = BoundedCache(32)   # prepared solves, by content
 
 
 def _prepare(model, history, T, h, params, stages) -> dict:
     """Everything but the step loop: mesh with breaking points, matrices, stencils, history/forcing terms."""
     model.check_history(history)
-    values, _ = _bind(model, params)
+    values, _ = bind_values(model, params)
     problems = []
     if model.distributed:
         problems.append("distributed delays are not supported here; use solvers.solve_rfde with an aligned mesh")
     rs = [float(r.subs(values)) for r, _ in model.delays]
-    if isinstance(h, bool) or not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
-        problems.append(f"h must be a positive number, got {h!r}")
-    elif rs and h > min(rs) / 2:
-        problems.append(f"h = {h} must be <= min r_j / 2 = {min(rs) / 2:.6g} so that every delayed value lies in "
-                        "the computed past")
-    if isinstance(T, bool) or not (isinstance(T, (int, float)) and T > 0):
-        problems.append(f"T must be a positive number, got {T!r}")
+    try:
+        h, _ = check_h_T(h, T, "solve_rfde_general")
+    except ModelError as exc:
+        problems += exc.problems
+    else:
+        T = float(T)
+        if rs and h > min(rs) / 2:
+            problems.append(f"h = {h} must be <= min r_j / 2 = {min(rs) / 2:.6g} so that every delayed value lies "
+                            "in the computed past")
     if problems:
         raise ModelError("solve_rfde_general", problems)
     tab = collocation(stages)
@@ -309,7 +261,7 @@ def _prepare(model, history, T, h, params, stages) -> dict:
     B = np.array(B).reshape(len(hs), J, s * n, s * n)
     # stage times, delayed arguments, stencils inside smooth pieces
     tau_stage = t[:-1, None] + tab.c[None, :] * hk[:, None]          # (N, s)
-    segs = _history_functions(history, values, model.r(values), n)
+    segs = numeric_history(history, values, model.r(values), n)
     pieces = np.array(sorted({0.0} | {p for p, _ in brk}) + [np.inf])
     node_piece = np.searchsorted(pieces, t, side="right") - 1        # mesh node -> piece index
     first_node = np.searchsorted(node_piece, np.arange(pieces.size - 1), side="left")

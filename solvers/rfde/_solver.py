@@ -31,12 +31,15 @@ import numpy as np
 import sympy as sp
 
 from dmech.derive._model import ModelError
-from dmech.derive._rfde import History, LinearRFDE, _integrability_problem, _split, breakpoints
+from dmech.derive._rfde import History, LinearRFDE, integrability_problem, split_pieces, breakpoints
 
-from dmech.solvers.native._codegen import build_library
+from dmech.derive._errors import DmechError, no_strings
+from dmech.solvers._cache import BoundedCache
+from dmech.solvers._checks import positive_int, positive_real, step_size
 from dmech.solvers._params import bind_params, real_array
 from dmech.solvers._translate import Translator
-from dmech.derive._errors import DmechError, no_strings
+from dmech.solvers.native._codegen import build_library
+from dmech.solvers.native._templates import render
 
 __all__ = ["RFDESolver", "RFDESolution", "FundamentalMatrix", "compile_rfde", "solve_rfde",
            "fundamental_matrix", "collocation", "RFDEError"]
@@ -86,7 +89,7 @@ def collocation(s: int) -> Collocation:
 
 
 # -- binding parameter values -----------------------------------------------------------------------
-def _bind(model: LinearRFDE, params: Mapping | None) -> tuple[dict, np.ndarray]:
+def bind_values(model: LinearRFDE, params: Mapping | None) -> tuple[dict, np.ndarray]:
     no_strings(list(dict(params or {}).values()), "parameter values")  # keys may be names
     by_name, vec = bind_params(model.params, params, repr(model.name))
     problems = []
@@ -102,7 +105,7 @@ def _bind(model: LinearRFDE, params: Mapping | None) -> tuple[dict, np.ndarray]:
     for k, (B, th, w) in enumerate(model.distributed):  # kernels with parameters: integrable at these values?
         if B.free_symbols - {th} and not problems:
             for b in B.subs(values):
-                msg = _integrability_problem(b, th, w.subs(values))
+                msg = integrability_problem(b, th, w.subs(values))
                 if msg:
                     problems.append(f"distributed[{k}] kernel entry {b} {msg}")
     if problems:
@@ -139,6 +142,25 @@ def _suggest_h(quantities: dict[str, sp.Expr]) -> str:
     return f"use h = {g}/N for a positive integer N"
 
 
+def check_h_T(h, T, where: str) -> tuple[float, int]:
+    """(h, steps to reach T) from a step and a final time, both positive and finite (an exact sympy
+    number is read as its float); a ModelError for ``where`` listing every problem otherwise."""
+    problems = []
+    try:
+        h = step_size(h, "h")
+    except ValueError as exc:
+        problems.append(str(exc))
+    if isinstance(T, sp.Basic) and T.is_number and T.is_real:
+        T = float(T)
+    try:
+        T = positive_real(T, "T")
+    except ValueError as exc:
+        problems.append(str(exc) + ("; solve on a finite interval [0, T]" if T == math.inf else ""))
+    if problems:
+        raise ModelError(where, problems)
+    return h, int(math.ceil(T / h - 1e-9))
+
+
 # -- the compiled solver ----------------------------------------------------------------------------
 class RFDESolver:
     """A linear RFDE compiled to C: collocation step, kernel weights and the step loop.
@@ -157,9 +179,9 @@ class RFDESolver:
         self._sizes = (n, s, J)
         funcs = self._functions()
         name = f"{model.name}_rfde{s}"
-        self.library = build_library(funcs, name, extra_sources={f"{name}_run.c": _driver(name, n, s, J)},
+        self.library = build_library(funcs, name, extra_sources={f"{name}_run.c": driver_source(name, n, s, J)},
                                      manifest={"scheme": f"Gauss collocation, {s} stages, for linear RFDEs",
-                                               "reference": "DESIGN.md section 1.5"})
+                                               "reference": "docs/delay_equations.md"})
         self._name = name
         f = getattr(self.library.cdll, f"{name}_run")
         f.restype = ctypes.c_longlong
@@ -168,7 +190,7 @@ class RFDESolver:
         f.argtypes = [ctypes.c_longlong, ctypes.c_longlong, vp, ctypes.c_longlong, vp, vp, vp,
                       ctypes.c_double, ctypes.c_double, vp, vp, vp]
         self._run = f
-        self._memo: dict = {}
+        self._memo: BoundedCache[dict] = BoundedCache(64)   # prepared solves, by content
 
     def __repr__(self) -> str:
         return f"RFDESolver({self.model.name!r}, stages={self.stages}, library={self.library.path})"
@@ -196,7 +218,7 @@ class RFDESolver:
         zq, wq = (zq + 1) / 2, wq / 2
         W = ca.SX.zeros(sn, cn)
         for B, th, w in m.distributed:
-            pieces = _split(B, th, -w, sp.S.Zero) if w.is_number else [(-w, sp.S.Zero, B)]
+            pieces = split_pieces(B, th, -w, sp.S.Zero) if w.is_number else [(-w, sp.S.Zero, B)]
             for a, b_, Bp in pieces:
                 thv = ca.SX.sym("theta")
                 Bf = ca.Function("B", [thv, p], [ca.reshape(Translator(env | {th: thv})(list(Bp.T)), n, n)])
@@ -280,7 +302,7 @@ class RFDESolver:
         m, tab, n = self.model, self.tab, self.model.n
         tau = ((np.arange(M)[:, None] + tab.c[None, :]) * h).reshape(-1)  # (M s,)
         H = np.zeros((tau.size, n))
-        segs = segs or _history_functions(history, values, m.r(values), n)
+        segs = segs or numeric_history(history, values, m.r(values), n)
 
         def phi(arg):  # arg: any shape, all in [-r, 0)
             out = np.zeros(arg.shape + (n,))
@@ -297,7 +319,7 @@ class RFDESolver:
         zq, wq = np.polynomial.legendre.leggauss(2 * self.quad)
         for B, th, w in m.distributed:
             wv = float(w.subs(values))
-            for ka, kb, Bp in _split(B.subs(values), th, -sp.sympify(w).subs(values), sp.S.Zero):
+            for ka, kb, Bp in split_pieces(B.subs(values), th, -sp.sympify(w).subs(values), sp.S.Zero):
                 Bf = _mat_fn(Bp, th, n)
                 for a, b, _ in segs:  # s = tau + theta in [a, b): theta in [a - tau, b - tau)
                     lo = np.maximum(max(float(ka), -wv), a - tau)
@@ -313,16 +335,10 @@ class RFDESolver:
 
     # -- running -------------------------------------------------------------------------------
     def _check_h(self, h, T):
+        """(h, number of steps) for a run on [0, T]; ModelError naming every bad argument."""
         if type(h) is float and type(T) in (int, float) and 0 < h < math.inf and 0 < T < math.inf:  # fast path
             return h, int(math.ceil(T / h - 1e-9))
-        problems = []
-        if isinstance(h, (bool, np.bool_)) or not (isinstance(h, (int, float, np.floating)) and math.isfinite(h) and h > 0):
-            problems.append(f"h must be a positive finite number, got {h!r}")
-        if isinstance(T, (bool, np.bool_)) or not (isinstance(T, (int, float, np.floating, sp.Rational)) and float(T) > 0):
-            problems.append(f"T must be a positive number, got {T!r}")
-        if problems:
-            raise ModelError("solve_rfde", problems)
-        return float(h), int(math.ceil(float(T) / float(h) - 1e-9))
+        return check_h_T(h, T, "solve_rfde")
 
     def _loop(self, x0, H, mesh, p, h, N, fs, prep: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
         n, s, _ = self._sizes
@@ -382,20 +398,23 @@ class RFDESolver:
         return RFDESolution(self, h, X, C, history, prep["values"], prep["mesh"], prep["segs"], prep["x0"])
 
     def _prepared(self, history: History, h: float, params: Mapping | None) -> dict:
-        """The symbolic preparation of a solve, memoised by (history, h, parameter values)."""
+        """The symbolic preparation of a solve, memoised by (history content, h, parameter values)."""
         try:
-            # by name, as bind_params binds them (Symbol.name is a plain attribute; str() costs ~20 us)
-            key = (id(history), h, frozenset((getattr(k, "name", k), v) for k, v in (params or {}).items()))
-            hit = self._memo.get(key)
-        except TypeError:  # unhashable values (arrays): no memo
-            key, hit = None, None
-        if hit is not None and hit["history"] is history:
-            return hit
+            # by name, as bind_params binds them (Symbol.name is a plain attribute; str() costs ~20 us);
+            # the type too: True == 1 as a key, but a bool is refused as a parameter value
+            key = (history.content_key, h,
+                   frozenset((getattr(k, "name", k), type(v), v) for k, v in (params or {}).items()))
+            hash(key)
+        except (TypeError, AttributeError):  # unhashable values (arrays), or not a History: no memo
+            return self._prepare(history, h, params)
+        return self._memo.get(key, lambda: self._prepare(history, h, params))
+
+    def _prepare(self, history: History, h: float, params: Mapping | None) -> dict:
         self.model.check_history(history)
-        values, p = _bind(self.model, params)
+        values, p = bind_values(self.model, params)
         mesh = self.mesh(history, h, values)
-        segs = _history_functions(history, values, self.model.r(values), self.model.n)
-        prep = {"history": history, "values": values, "p": np.ascontiguousarray(p if p.size else np.zeros(1)),
+        segs = numeric_history(history, values, self.model.r(values), self.model.n)
+        prep = {"values": values, "p": np.ascontiguousarray(p if p.size else np.zeros(1)),
                 "mesh": mesh, "segs": segs, "H": self.history_term(history, h, mesh["M"], values, segs),
                 "x0": np.ascontiguousarray(np.array(history.value0.subs(values).evalf(), dtype=float).reshape(-1)),
                 "md": np.array(mesh["mdel"] + [0], dtype=np.longlong)}
@@ -407,17 +426,13 @@ class RFDESolver:
                             f"at the quadrature nodes used (h = {h}); check the history segment and the kernels")
         prep["Hc"] = np.ascontiguousarray(prep["H"].reshape(-1) if prep["H"].size else np.zeros(1))
         prep["addr"] = [prep[k].ctypes.data for k in ("md", "x0", "Hc", "p")]  # the arrays live in prep
-        if key is not None:
-            self._memo[key] = prep
-            if len(self._memo) > 64:
-                self._memo.pop(next(iter(self._memo)))
         return prep
 
     def fundamental_matrix(self, T: float, h: float, params: Mapping | None = None) -> "FundamentalMatrix":
         """X(t) on [0, T]: columns solve x' = L x_t with history (e_i at 0, zero on [-r, 0))."""
         n = self.model.n
         h, N = self._check_h(h, T)
-        values, p = _bind(self.model, params)
+        values, p = bind_values(self.model, params)
         th = sp.Symbol("theta")
         zero = History(value0=sp.zeros(n, 1), segment=sp.zeros(n, 1), theta=th)
         mesh = self.mesh(zero, h, values)
@@ -430,7 +445,7 @@ class RFDESolver:
         return FundamentalMatrix(cols)
 
 
-def _history_functions(history: History, values: Mapping, r: sp.Expr, n: int) -> list:
+def numeric_history(history: History, values: Mapping, r: sp.Expr, n: int) -> list:
     """[(a, b, numpy function)] for the smooth pieces of the history's L^p part on [-r, 0).
 
     Each piece must be finite on its closed interval [a, b], checked numerically at both ends
@@ -456,7 +471,7 @@ def _history_functions(history: History, values: Mapping, r: sp.Expr, n: int) ->
     return out
 
 
-def _history_values(functions: list, flat: np.ndarray, out: np.ndarray) -> np.ndarray:
+def fill_history(functions: list, flat: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Fill ``out`` at the times flat < 0 from the history's pieces [(a, b, f)]; return that mask."""
     neg = flat < 0
     for a, b, f in functions:
@@ -506,7 +521,7 @@ class RFDESolution:
         self.t = np.arange(len(self.x)) * self.h
         m = self.solver.model
         if self.history_functions is None:
-            self.history_functions = _history_functions(self.history, self.values, m.r(self.values), m.n)
+            self.history_functions = numeric_history(self.history, self.values, m.r(self.values), m.n)
         self._hist = self.history_functions
         if self.x0 is None:
             self.x0 = np.array(self.history.value0.subs(self.values).evalf(), dtype=float).reshape(-1)
@@ -530,7 +545,7 @@ class RFDESolution:
         n = self.x.shape[1]
         out = np.zeros((flat.size, n))
         self._check_range(flat)
-        neg = _history_values(self._hist, flat, out)
+        neg = fill_history(self._hist, flat, out)
         pos = ~neg
         if pos.any():
             tp = flat[pos] / self.h
@@ -575,74 +590,14 @@ class FundamentalMatrix:
         return np.where((tt < 0)[..., None, None], 0.0, out)
 
 
-def _driver(name: str, n: int, s: int, J: int) -> str:
-    """The C loop: kernel weights once, then per step the convolution with the past and the step."""
-    ydel = "".join(f"    arg[{2 + j}] = Y + (M + k - mdel[{j}]) * SN;\n" for j in range(J))
-    return f"""/* dmech RFDE driver for {name} (generated; do not edit). */
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-#include "{name}.h"
-#define NN {n}
-#define SN {s * n}
-#define CN {(s + 1) * n}
-#define NJ {J}
-
-typedef int (*fun_t)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);
-typedef int (*work_t)(casadi_int*, casadi_int*, casadi_int*, casadi_int*);
-
-/* N steps of size h. Y and C hold M + N rows (stage values, (x_k, K_k)); the first M rows are the
-   zero past (the history enters through H, M*SN values for the steps with t < r). mdel: delay
-   steps; mB: kernel width in steps. Returns -1 on success, the failing step, or -2 (no memory). */
-long long {name}_run(long long N, long long M, const long long* mdel, long long mB, const double* x0,
-                     const double* H, const double* p, double h, double fs, double* X, double* Y, double* C) {{
-  casadi_int sa, sr, si, sw, a2, r2, i2, w2;
-  const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w;
-  double *W, G[SN * NN], Minv[SN * SN], S[SN], Z[SN], t, dd;
-  long long k, d, i, c, fail = -1;
-  sa = sr = si = sw = 0;
-  {name}_prep_work(&a2, &r2, &i2, &w2); sa = a2; sr = r2; si = i2; sw = w2;
-  {name}_wts_work(&a2, &r2, &i2, &w2); if (a2 > sa) sa = a2; if (r2 > sr) sr = r2; if (i2 > si) si = i2; if (w2 > sw) sw = w2;
-  {name}_step_work(&a2, &r2, &i2, &w2); if (a2 > sa) sa = a2; if (r2 > sr) sr = r2; if (i2 > si) si = i2; if (w2 > sw) sw = w2;
-  arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sa + 1));
-  res = (casadi_real**) malloc(sizeof(casadi_real*) * (sr + 1));
-  iw = (casadi_int*) malloc(sizeof(casadi_int) * (si + 1));
-  w = (casadi_real*) malloc(sizeof(casadi_real) * (sw + 1));
-  W = (double*) malloc(sizeof(double) * (mB + 1) * SN * CN);
-  if (!arg || !res || !iw || !w || !W) {{ free(arg); free(res); free(iw); free(w); free(W); return -2; }}
-  memset(Z, 0, sizeof(Z));
-  arg[0] = p; arg[1] = &h; res[0] = G; res[1] = Minv;
-  {name}_prep(arg, res, iw, w, 0);
-  for (d = 1; d <= mB; ++d) {{
-    dd = (double) d; arg[0] = p; arg[1] = &h; arg[2] = &dd; res[0] = W + d * SN * CN;
-    {name}_wts(arg, res, iw, w, 0);
-  }}
-  memcpy(X, x0, sizeof(double) * NN);
-  for (k = 0; k < N; ++k) {{
-    double* Ck = C + (M + k) * CN;
-    memset(S, 0, sizeof(S));
-    for (d = 1; d <= mB && d <= k; ++d) {{            /* past steps of the distributed delay */
-      const double* Wd = W + d * SN * CN; const double* cf = C + (M + k - d) * CN;
-      for (c = 0; c < CN; ++c) {{ double v = cf[c]; const double* col = Wd + c * SN;
-        for (i = 0; i < SN; ++i) S[i] += col[i] * v; }}
-    }}
-    t = (double) k * h;
-    arg[0] = X + k * NN; arg[1] = &t;
-{ydel}    arg[2 + NJ] = S; arg[3 + NJ] = (k < M) ? H + k * SN : Z; arg[4 + NJ] = Minv; arg[5 + NJ] = G;
-    arg[6 + NJ] = p; arg[7 + NJ] = &h; arg[8 + NJ] = &fs;
-    res[0] = X + (k + 1) * NN; res[1] = Ck + NN; res[2] = Y + (M + k) * SN;
-    memcpy(Ck, X + k * NN, sizeof(double) * NN);
-    if ({name}_step(arg, res, iw, w, 0)) {{ fail = k; break; }}
-    for (i = 0; i < NN; ++i) if (!isfinite(X[(k + 1) * NN + i])) break;
-    if (i < NN) {{ fail = k; break; }}
-  }}
-  free(arg); free(res); free(iw); free(w); free(W);
-  return fail;
-}}
-"""
+def driver_source(name: str, n: int, s: int, J: int) -> str:
+    """The C loop (template ``rfde_driver.c``): kernel weights once, then per step the convolution with
+    the past and the step. ``name`` names the CasADi functions (``<name>_prep``, ``_wts``, ``_step``)."""
+    delayed = "".join(f"    arg[{2 + j}] = Y + (M + k - mdel[{j}]) * SN;\n" for j in range(J))
+    return render("rfde_driver.c", prefix=name, n=n, sn=s * n, cn=(s + 1) * n, nj=J, delayed_arguments=delayed)
 
 
-_CACHE: dict = {}
+_SOLVERS: BoundedCache[RFDESolver] = BoundedCache(32)   # by (model content, stages)
 
 
 def compile_rfde(model: LinearRFDE, stages: int = 3) -> RFDESolver:
@@ -654,10 +609,10 @@ def compile_rfde(model: LinearRFDE, stages: int = 3) -> RFDESolver:
     stages : int
         Gauss--Legendre stages s: order 2s at mesh points, s + 1 for the dense output.
     """
-    key = (id(model), stages)
-    if key not in _CACHE or _CACHE[key].model is not model:
-        _CACHE[key] = RFDESolver(model, stages)
-    return _CACHE[key]
+    if not isinstance(model, LinearRFDE):
+        raise TypeError(f"compile_rfde expects a derive.LinearRFDE, got {type(model).__name__}")
+    stages = positive_int(stages, "stages")
+    return _SOLVERS.get((model.content_key, stages), lambda: RFDESolver(model, stages))
 
 
 def solve_rfde(model: LinearRFDE, history: History, T: float, h: float, params: Mapping | None = None,

@@ -15,6 +15,7 @@ the zero solution is asymptotically stable iff every root has Re lambda < 0.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -24,11 +25,13 @@ from scipy.optimize import brentq
 from scipy.special import lambertw
 
 from dmech.derive._model import ModelError
-from dmech.derive._rfde import LinearRFDE, _split
+from dmech.derive._rfde import LinearRFDE, NonlinearRFDE, split_pieces
 
+from dmech.solvers._cache import BoundedCache
+from dmech.solvers._checks import positive_int
 from dmech.solvers._params import real_array
-from dmech.solvers._progress import progress
-from ._solver import _bind
+from dmech.solvers._progress import AccuracyWarning, progress
+from ._solver import bind_values
 
 __all__ = ["lambert_roots", "characteristic_roots", "Spectrum", "stability", "stability_chart",
            "StabilityChart", "stability_boundary", "CharacteristicFunction", "linearised_stability",
@@ -238,28 +241,67 @@ class CharacteristicFunction:
             last = abs(step)
         return lam, abs(last) < 1e-6 * max(1.0, abs(lam))
 
+    def roundoff(self, lams: np.ndarray) -> np.ndarray:
+        """How far Delta is from its own rounding error at each lambda: n eps |terms| / sigma_min(Delta).
+
+        |terms| = |lambda| + max|A0| + sum_j max|A_j| |e^{-lambda r_j}| + sum_q w_q max|B(theta_q)| |e^{lambda theta_q}|
+        bounds the entries of Delta, which are computed to about eps times it; where the ratio is
+        small, Delta^{-1} (and the log-derivative the argument principle integrates) is accurate.
+        Near an m-fold root sigma_min ~ |lambda - root|^m, so the ratio is ~1 on the noise disc.
+        """
+        lams = np.asarray(lams, dtype=complex).reshape(-1)
+        D, _, _ = self.derivatives(lams)
+        return self._roundoff(lams, D)
+
+    def _roundoff(self, lams: np.ndarray, D: np.ndarray) -> np.ndarray:
+        mag = np.abs(lams) + np.abs(self.A0).max()
+        for r, A in self.delays:
+            mag = mag + np.abs(A).max() * np.exp(-lams.real * r)
+        if self.theta.size:
+            mag = mag + np.exp(lams.real[:, None] * self.theta[None, :]) @ (self.weights * np.abs(self.Bq).max(axis=(1, 2)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            smin = np.linalg.svd(D, compute_uv=False)[:, -1]
+            out = self.n * np.finfo(float).eps * mag / smin
+        return np.where(np.isfinite(out), out, np.inf)
+
+    def circle(self, centre: complex, radius: float, nodes: int = 128) -> "Circle":
+        """The argument principle on |lambda - centre| = radius (trapezoid rule on ``nodes`` points).
+
+        Returns a :class:`Circle`: the number of roots inside counted with multiplicity (a float,
+        near an integer when the circle keeps away from roots), the power sums
+        s_k = (1/2 pi i) oint (lambda - centre)^k (det Delta)'/det Delta dlambda = sum over the roots
+        inside of (root - centre)^k, and the largest :meth:`roundoff` ratio on the circle (the
+        count is trustworthy when it is small, say below 1e-6).
+        """
+        centre, radius = complex(centre), float(radius)
+        u = radius * np.exp(2j * np.pi * np.arange(nodes) / nodes)
+        lams = centre + u
+        with np.errstate(all="ignore"):   # far left, e^{-lambda r} overflows: reported as an untrusted circle
+            D, dD, _ = self.derivatives(lams)
+            if not (np.isfinite(D).all() and np.isfinite(dD).all()):
+                return Circle(centre, radius, np.nan, np.array([]), np.inf)
+            rough = self._roundoff(lams, D)
+        if not np.isfinite(rough).all():
+            return Circle(centre, radius, np.nan, np.array([]), np.inf)
+        d = np.trace(np.linalg.solve(D, dD), axis1=1, axis2=2)
+        k = min(int(round(np.mean(u * d).real)) + 1, _MAX_SUMS) if np.isfinite(d).all() else 0
+        sums = np.array([np.mean(u ** (j + 1) * d) for j in range(max(k, 2))])
+        return Circle(centre, radius, float(sums[0].real), sums, float(rough.max()))
+
     def count(self, centre: complex, radius: float, nodes: int = 128) -> tuple[float, np.ndarray]:
         """Argument principle on the circle |lambda - centre| = radius (trapezoid rule, ``nodes`` points).
 
         Returns (N, offsets): N = (1/2 pi i) oint f'/f, the number of roots inside counted with
         multiplicity (a float near an integer when the circle keeps away from roots), and the
-        roots' offsets from ``centre``, from the power sums s_k = (1/2 pi i) oint (lambda - centre)^k f'/f
-        (Newton's identities), for N <= 4.
+        roots' offsets from ``centre``, from the power sums (Newton's identities; see :meth:`circle`),
+        for 1 <= N <= 12 (empty otherwise). The offsets of an m-fold root are split by about
+        radius x roundoff^(1/m); their mean is accurate to about radius x roundoff.
         """
-        phi = 2 * np.pi * np.arange(nodes) / nodes
-        u = radius * np.exp(1j * phi)
-        d, _ = self.log_derivative(centre + u)
-        if not np.all(np.isfinite(d)):
-            return np.nan, np.array([])
-        s = [np.mean(u ** (k + 1) * d) for k in range(5)]   # s_0 = N, s_k = sum of (root - centre)^k
-        N = s[0].real
-        m = int(round(N))
-        if m < 1 or m > 4 or abs(N - m) > 0.05:
-            return N, np.array([])
-        e = [1.0 + 0j]  # elementary symmetric polynomials by Newton's identities
-        for k in range(1, m + 1):
-            e.append(sum((-1) ** (i - 1) * e[k - i] * s[i] for i in range(1, k + 1)) / k)
-        return N, np.roots([(-1) ** k * e[k] for k in range(m + 1)])
+        c = self.circle(centre, radius, nodes)
+        m = int(round(c.count)) if np.isfinite(c.count) else 0
+        if m < 1 or m > _MAX_SUMS - 1 or abs(c.count - m) > 0.05:
+            return c.count, np.array([])
+        return c.count, _offsets(c.sums, m)
 
     def generator_matrix(self, N: int) -> np.ndarray:
         """Pseudospectral discretisation A_N (n(N+1) square) of the generator on [-r, 0]."""
@@ -298,7 +340,7 @@ class CharacteristicFunction:
         return A
 
 
-_OPS: dict = {}
+_OPS: BoundedCache = BoundedCache(64)   # lambdified operators, by (model content, quadrature nodes)
 
 
 def _operator(model: LinearRFDE, quad: int):
@@ -306,9 +348,10 @@ def _operator(model: LinearRFDE, quad: int):
 
     Kernel pieces with parameter-dependent widths or jumps are re-split for each value (slower).
     """
-    key = (id(model), quad)
-    if key in _OPS and _OPS[key][0] is model:
-        return _OPS[key][1]
+    return _OPS.get((model.content_key, quad), lambda: _make_operator(model, quad))
+
+
+def _make_operator(model: LinearRFDE, quad: int):
     P = list(model.params)
     names = [str(p) for p in P]
     fA0 = sp.lambdify(P, model.A0, "numpy")
@@ -318,7 +361,7 @@ def _operator(model: LinearRFDE, quad: int):
     pieces = []
     if fixed:
         for B, var, wd in model.distributed:
-            for a, b, Bp in _split(B, var, -wd, sp.S.Zero):
+            for a, b, Bp in split_pieces(B, var, -wd, sp.S.Zero):
                 pieces.append((float(a), float(b), sp.lambdify([var, *P], list(Bp), "numpy")))
     n = model.n
 
@@ -326,7 +369,7 @@ def _operator(model: LinearRFDE, quad: int):
         th, wt, Bq = [], [], []
         todo = pieces if fixed else [
             (float(a), float(b), sp.lambdify([var, *P], list(Bp), "numpy"))
-            for B, var, wd in model.distributed for a, b, Bp in _split(B.subs(values), var, -wd.subs(values), sp.S.Zero)]
+            for B, var, wd in model.distributed for a, b, Bp in split_pieces(B.subs(values), var, -wd.subs(values), sp.S.Zero)]
         for a, b, f in todo:
             nodes = a + (b - a) * (z + 1) / 2
             vals = np.stack([np.broadcast_to(np.asarray(v, dtype=float), nodes.shape) for v in f(nodes, *args)], -1)
@@ -341,7 +384,7 @@ def _operator(model: LinearRFDE, quad: int):
         unknown = [m for m in by if m not in names]
         typed = any(isinstance(v, (str, bytes, bool, np.bool_)) for v in by.values())   # "1", True: not numbers
         if missing or unknown or typed:
-            _bind(model, params)  # raises the full ModelError
+            bind_values(model, params)  # raises the full ModelError
         args = [float(by[m]) for m in names]
         if not np.all(np.isfinite(args)):
             raise ModelError(f"params for {model.name!r}", [f"non-finite parameter values {dict(zip(names, args))}"])
@@ -353,7 +396,6 @@ def _operator(model: LinearRFDE, quad: int):
         th, wt, Bq = kernel(args, values)
         return np.array(fA0(*args), dtype=float), delays, th, wt, Bq
 
-    _OPS[key] = (model, op)
     return op
 
 
@@ -397,34 +439,107 @@ def _verdict(alpha: float, tol: float) -> str:
     return "marginal"
 
 
-def _certify(F: CharacteristicFunction, z: complex, radius: float) -> list[tuple[complex, int]]:
-    """The roots of det Delta within ``radius`` of z, each with its multiplicity.
+_MAX_SUMS = 13        # power sums kept from a circle: clusters of up to 12 roots are resolved
+_TRUST_COUNT = 1e-6   # roundoff ratio on a circle below which its count is trusted
+_TRUST_PLACE = 1e-11  # ... below which its moments place a multiple root (to about radius x this)
 
-    The argument principle counts the roots inside (with multiplicity); their power sums give
-    their positions. Roots closer together than the rounding splitting of an m-fold root
-    (~ 10 eps^(1/m) |z|) are one m-fold root at their centroid (the centroid of a cluster is
-    well conditioned, the individual members are not); otherwise each is polished by Newton.
-    The circle shrinks if a root lies on it (N far from an integer).
+
+@dataclass(frozen=True)
+class Circle:
+    """One argument-principle circle: ``count`` roots inside (with multiplicity), power sums
+    ``sums[k]`` = sum of (root - centre)^k, and the largest roundoff ratio on it (see
+    :meth:`CharacteristicFunction.circle`)."""
+
+    centre: complex
+    radius: float
+    count: float
+    sums: np.ndarray
+    roundoff: float
+
+    @property
+    def whole(self) -> bool:
+        """The count is an integer (no root on or near the circle) and trusted (Delta well above round-off)."""
+        return (np.isfinite(self.count) and abs(self.count - round(self.count)) <= 0.05
+                and self.roundoff <= _TRUST_COUNT)
+
+
+def _offsets(sums: np.ndarray, m: int) -> np.ndarray:
+    """The m roots whose power sums are sums[1..m] (Newton's identities, then the polynomial's roots)."""
+    e = [1.0 + 0j]
+    for k in range(1, m + 1):
+        e.append(sum((-1) ** (i - 1) * e[k - i] * sums[i] for i in range(1, k + 1)) / k)
+    return np.roots([(-1) ** k * e[k] for k in range(m + 1)])
+
+
+def _groups(points: np.ndarray, tol: float) -> list[list[int]]:
+    """Single-linkage clusters of ``points``: chains of neighbours closer than ``tol``."""
+    groups: list[list[int]] = []
+    for i in range(len(points)):
+        near = [g for g in groups if any(abs(points[i] - points[j]) <= tol for j in g)]
+        merged = [i] + [j for g in near for j in g]
+        groups = [g for g in groups if g not in near] + [sorted(merged)]
+    return groups
+
+
+def _certify(F: CharacteristicFunction, z: complex, radius: float,
+             radius_max: float) -> tuple[list[tuple[complex, int]], Circle] | None:
+    """The roots of det Delta in a circle around the candidate z, with multiplicities, and that circle.
+
+    The circle starts at ``radius`` and grows (to at most ``radius_max``) until Delta on it is well
+    above its rounding error (:meth:`CharacteristicFunction.roundoff` <= 1e-6: the count is then
+    exact), and for a cluster further, to 1e-11, so that the power sums place it; it stops growing
+    when a further root would enter. Its centre is on the real axis whenever z is within half the
+    radius of it, so that the roots inside come in conjugate pairs. Roots within the resolution of
+    the circle (radius x roundoff^(1/m) for m of them) are one m-fold root at their centroid (the
+    centroid of a cluster is well conditioned, its members are not); a cluster centred on the real
+    axis within that resolution is real. Single roots are polished by Newton. None if no circle up
+    to ``radius_max`` is trusted.
     """
-    scale = max(1.0, abs(z))
-    for _ in range(6):
-        N, off = F.count(z, radius)
-        if np.isfinite(N) and abs(N - round(N)) <= 0.05:
+    best = None
+    while True:
+        c = complex(z.real, 0.0) if abs(z.imag) < 0.5 * radius else complex(z)
+        circ = F.circle(c, radius)
+        if circ.whole:
+            if best is not None and round(circ.count) != round(best.count):
+                break   # another root entered: the smaller circle is the cluster's
+            best = circ
+            if round(circ.count) <= 1 or circ.roundoff <= _TRUST_PLACE or round(circ.count) >= _MAX_SUMS:
+                break
+        if radius >= radius_max:
             break
-        radius /= 4
-    else:
-        return [(z, 1)]  # cannot certify: keep the Newton root as simple
-    m = int(round(N))
+        near_root = circ.roundoff <= _TRUST_COUNT and not circ.whole   # a root close to the circle: step past it
+        radius = min(radius * (1.5 if near_root else 2.0), radius_max)
+    if best is None:
+        return None
+    return _resolve(F, z, best), best
+
+
+def _resolve(F: CharacteristicFunction, z: complex, circ: Circle) -> list[tuple[complex, int]]:
+    """The roots inside a trusted circle, from its power sums (see :func:`_certify`)."""
+    m, c, rho = int(round(circ.count)), circ.centre, circ.radius
     if m == 0:
         return []
-    if m == 1 or off.size == 0:
-        return [(F.newton(z)[0] if m == 1 else z, m)]
-    centroid = z + off.mean()
-    if np.abs(off - off.mean()).max() <= 10 * np.finfo(float).eps ** (1 / m) * scale:
-        if abs(centroid.imag) <= 1e-12 * scale:  # real coefficients: a multiple root off the axis comes with
-            centroid = complex(centroid.real, 0.0)  # its conjugate; this one is real up to rounding
-        return [(centroid, m)]
-    return [(F.newton(z + o)[0], 1) for o in off]
+    if m == 1:
+        w = F.newton(z)[0]
+        return [(w if abs(w - c) < rho else c + circ.sums[1], 1)]   # Newton left the circle: the moment is the root
+    if m >= _MAX_SUMS:   # too many to resolve by power sums: each member is found from its own candidate
+        return []
+    off = _offsets(circ.sums, m)
+    tol = 2 * rho * max(circ.roundoff, np.finfo(float).eps) ** (1 / m)
+    groups = _groups(off, tol)
+    out = []
+    for g in groups:
+        if len(g) == 1:
+            start = c + off[g[0]]
+            w, ok = F.newton(start)
+            gap = min([abs(off[g[0]] - off[j]) for j in range(m) if j != g[0]], default=rho)
+            out.append((w if ok and abs(w - start) < 0.5 * gap and abs(w - c) < rho else start, 1))
+            continue
+        w = c + (circ.sums[1] / m if len(groups) == 1 else off[g].mean())
+        if c.imag == 0 and abs(w.imag) <= tol:   # its own conjugate (the circle is symmetric): real
+            w = complex(w.real, 0.0)
+        out.append((w, len(g)))
+    return out
 
 
 def characteristic_roots(model: LinearRFDE, params: Mapping | None = None, *, N: int = 40, count: int = 10,
@@ -433,10 +548,13 @@ def characteristic_roots(model: LinearRFDE, params: Mapping | None = None, *, N:
 
     Pseudospectral eigenvalues (Breda--Maset--Vermiglio) are the starting guesses. Each is refined
     by Newton on f/f' (f = det Delta; quadratic at roots of any multiplicity, where Newton on f
-    is only linear and stalls in rounding noise). Each distinct root is then certified by the
-    argument principle on a circle of radius min(1e-3 max(1, |z|), 0.3 x the distance to the
-    nearest other root): the count is its multiplicity, and a cluster of m roots within the
-    rounding splitting of an m-fold root is reported once, at its centroid, with multiplicity m.
+    is only linear and stalls in rounding noise); an eigenvalue from which that fails is kept as
+    it is. Every candidate not already inside a certified circle is then certified by the argument
+    principle on a circle around it that grows until det Delta on it is well above round-off
+    (see docs/delay_equations.md): the count is the multiplicity, and a cluster of m roots within
+    the circle's resolution is reported once, at its centroid (from the circle's power sums, so a
+    real multiple root is real), with multiplicity m. A candidate right of the reported abscissa
+    that no root explains is reported in an :class:`AccuracyWarning`, never dropped silently.
 
     Parameters
     ----------
@@ -448,33 +566,63 @@ def characteristic_roots(model: LinearRFDE, params: Mapping | None = None, *, N:
         How many rightmost distinct roots to return.
     tol : float
         Half-width of the 'marginal' band around Re lambda = 0 for the verdict.
+    quad : int
+        Gauss nodes per smooth piece of a distributed kernel.
 
     Raises
     ------
     ModelError
-        If no candidate converged (increase N).
+        If no candidate gave a root (increase N).
+
+    Warns
+    -----
+    AccuracyWarning
+        A pseudospectral eigenvalue right of the reported abscissa near which no root was found
+        (the discretisation is not resolved there: increase N), or a root that could not be
+        certified (kept as a simple root).
     """
+    N, count, quad = positive_int(N, "N"), positive_int(count, "count"), positive_int(quad, "quad")
     F = CharacteristicFunction(model, params, quad)
     ev = np.linalg.eigvals(F.generator_matrix(N))
     # a margin: spurious far-left ones, and a vertical chain of roots (A0 = -800, delay 1: Re -6.6762
     # ... -6.68 up to Im 69), whose discretised high-frequency members can rank before the rightmost
     ev = ev[np.argsort(-ev.real)][: max(2 * count, count + 2, 20)]
-    cand: list[complex] = []
+    cand: list[tuple[complex, bool]] = []   # (location, Newton converged there)
     for lam0 in ev:
         lam, ok = F.refine(lam0)
-        if ok and abs(lam - lam0) < 0.5 + 0.1 * abs(lam0) and \
-                not any(abs(lam - z) < 1e-5 * max(1, abs(z)) for z in cand):
-            cand.append(lam)
-    cand.sort(key=lambda z: -z.real)
+        near = ok and abs(lam - lam0) < 0.5 + 0.1 * abs(lam0)
+        # a refinement that jumped far found some other root: keep both it and the eigenvalue
+        for z, refined in ([(lam, True)] if near else [(lam, True), (lam0, False)] if ok else [(lam0, False)]):
+            if np.isfinite(z) and not any(abs(z - w) < 1e-5 * max(1, abs(w)) for w, _ in cand):
+                cand.append((complex(z), refined))
+    cand.sort(key=lambda zr: -zr[0].real)
     found: list[tuple[complex, int]] = []
-    for i, z in enumerate(cand):
+    circles: list[Circle] = []
+    unexplained: list[tuple[complex, str]] = []
+    for z, refined in cand:
         if len(found) >= count and z.real < min(u.real for u, _ in found) - 1e-3 * max(1.0, abs(z)):
             break  # the rightmost ``count`` are certified; the rest cannot enter the result
-        others = [abs(z - w) for j, w in enumerate(cand) if j != i]
-        radius = min(1e-3 * max(1.0, abs(z)), 0.3 * min(others, default=np.inf))
-        for w, m in _certify(F, z, radius):
+        if any(abs(z - c.centre) < c.radius for c in circles):
+            continue   # inside a certified circle: every root there is known
+        scale = max(1.0, abs(z))
+        got = _certify(F, z, 1e-3 * scale, 0.5 * scale)
+        if got is None:   # det Delta nowhere above round-off near z
+            if refined:
+                found.append((z, 1))
+                unexplained.append((z, "could not be certified (kept as a simple root)"))
+            else:
+                unexplained.append((z, "is not near a root Newton could reach, and no circle around it is "
+                                       "above round-off"))
+            continue
+        roots, circ = got
+        if not roots:
+            unexplained.append((z, f"has no root within {circ.radius:.2g} (argument principle)"))
+        for w, m in roots:
+            if any(abs(w - c.centre) < c.radius for c in circles):
+                continue   # an earlier circle holds it: already reported
             if not any(abs(w - u) < 1e-9 * max(1, abs(u)) for u, _ in found):
                 found.append((w, m))
+        circles.append(circ)
     if not found:
         raise ModelError("characteristic_roots", [f"Newton converged from none of the {len(ev)} pseudospectral "
                                                   f"eigenvalues; increase N (now {N})"])
@@ -482,6 +630,12 @@ def characteristic_roots(model: LinearRFDE, params: Mapping | None = None, *, N:
     found = found[:count]
     roots_a = np.array([z for z, _ in found])
     alpha = float(roots_a[0].real)
+    right = [f"{z:.6g} {why}" for z, why in unexplained if z.real > alpha or why.startswith("could not")]
+    if right:
+        warnings.warn(AccuracyWarning(
+            f"characteristic_roots of {model.name!r}: candidate(s) right of the reported abscissa {alpha:.6g} or "
+            f"uncertified: {'; '.join(right)}. The discretisation may not resolve the spectrum there; increase "
+            f"N (now {N}) to check"), stacklevel=2)
     return Spectrum(roots_a, alpha, _verdict(alpha, tol), tol, np.array([m for _, m in found], dtype=int))
 
 
@@ -613,15 +767,13 @@ def linearised_stability(model, params: Mapping | None = None, box=None, **kw) -
     The linearisation y' = A0 y + sum_j A_j y(t - r_j) (A = derivatives of F at x*, derived by
     sympy, kept symbolic in the parameters) is a :class:`derive.LinearRFDE`; its rightmost
     characteristic roots decide: all Re lambda < 0 => x* asymptotically stable, one > 0 =>
-    unstable (the linearised stability principle for RFDEs; DESIGN.md 1.5).
+    unstable (the linearised stability principle for RFDEs; docs/delay_equations.md).
 
     Raises
     ------
     ModelError
         No equilibrium (in ``box``).
     """
-    from dmech.derive._rfde import NonlinearRFDE
-
     if not isinstance(model, NonlinearRFDE):
         raise TypeError(f"linearised_stability expects a derive.NonlinearRFDE, got {type(model).__name__}")
     out = []

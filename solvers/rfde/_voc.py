@@ -16,10 +16,11 @@ import numpy as np
 import sympy as sp
 
 from dmech.derive._model import ModelError
-from dmech.derive._rfde import History, LinearRFDE
+from dmech.derive._rfde import History, LinearRFDE, breakpoints
 
+from dmech.solvers._checks import finite_real, positive_int, positive_real, step_size
 from dmech.solvers._params import real_array
-from ._solver import FundamentalMatrix, RFDESolution, _bind, compile_rfde
+from ._solver import FundamentalMatrix, RFDESolution, bind_values, compile_rfde
 
 __all__ = ["MpElement", "MpGrid", "riemann_partition", "mp_grid", "segment", "forcing_function", "voc_pointwise", "voc_mp"]
 
@@ -118,6 +119,8 @@ def _lincomb(f, g, sign):
 
 def mp_grid(r: float, h: float, nodes: int = 4) -> MpGrid:
     """Composite Gauss--Legendre nodes and weights on [-r, 0) with cells of width h (h | r)."""
+    r = positive_real(float(r) if isinstance(r, sp.Basic) else r, "r")
+    h, nodes = step_size(h), positive_int(nodes, "nodes")
     cells = int(round(r / h))
     if cells < 1 or abs(cells * h - r) > 1e-9 * r:
         raise ValueError(f"h = {h} must divide r = {r}")
@@ -134,7 +137,7 @@ def segment(sol: RFDESolution, t: float, grid: tuple[np.ndarray, np.ndarray]) ->
 
 def forcing_function(model: LinearRFDE, params: Mapping | None = None):
     """f(t) as a numpy function tt -> (len(tt), n)."""
-    values, _ = _bind(model, params)
+    values, _ = bind_values(model, params)
     f = sp.lambdify(model.t, list(model.forcing.subs(values)), "numpy")
 
     def F(tt):
@@ -144,6 +147,10 @@ def forcing_function(model: LinearRFDE, params: Mapping | None = None):
 
 
 def _check_mesh_time(t: float, h: float) -> int:
+    try:
+        t, h = finite_real(t, "t"), step_size(h)
+    except ValueError as exc:
+        raise ModelError("variation of constants", [str(exc)]) from None
     k = int(round(t / h))
     if k < 1 or abs(k * h - t) > 1e-9 * max(1.0, t):
         raise ModelError("variation of constants", [f"t = {t} must be a positive multiple of h = {h}, so that "
@@ -162,6 +169,7 @@ def voc_pointwise(model: LinearRFDE, history: History, times, h: float, params: 
     -------
     ndarray (len(times), n)
     """
+    nodes = positive_int(nodes, "nodes")
     times = np.atleast_1d(real_array(times, "times"))
     T = float(times.max())
     solver = compile_rfde(model, stages)
@@ -186,10 +194,9 @@ def riemann_partition(model: LinearRFDE, t: float, partitions: int, params: Mapp
     and each smooth piece gets cells in proportion to its length (at least one): the midpoint sum
     is then O(ds^2) in the value at 0; with a jump inside a cell it is only O(ds).
     """
-    values, _ = _bind(model, params)
+    values, _ = bind_values(model, params)
     cuts = [0.0, float(t)]
     if align:
-        from dmech.derive._rfde import breakpoints
         cuts += [float(c) for e in model.forcing.subs(values) for c in breakpoints(e, model.t)
                  if c.is_number and 0 < float(c) < t]
     cuts = np.unique(cuts)
@@ -227,11 +234,10 @@ def voc_mp(model: LinearRFDE, history: History, t: float, h: float, partitions: 
     -------
     MpElement
     """
-    if not (isinstance(partitions, (int, np.integer)) and partitions >= 1):
-        raise ValueError(f"partitions must be a positive integer, got {partitions!r}")
+    partitions = positive_int(partitions, "partitions")
     _check_mesh_time(t, h)
     solver = compile_rfde(model, stages)
-    values, _ = _bind(model, params)
+    values, _ = bind_values(model, params)
     r = float(model.r(values))
     grid = grid or mp_grid(r, h)
     edges0 = getattr(grid, "edges", None)
