@@ -17,8 +17,7 @@ Public API::
     models            ready-made example systems
 """
 from ._errors import DmechError
-from ._model import Model, ModelError, coordinates, inputs
-from ._mechanics_bridge import from_mechanics
+from ._model import Model, ModelError, coordinates, from_mechanics, inputs
 from ._rules import Rule, get_rule, midpoint, trapezoid, left, right, gauss_legendre, RULES
 from ._equations import Blocks, DiscreteEquations
 from ._discrete_lagrangian import discrete_lagrangian, DiscreteLagrangian
@@ -26,7 +25,7 @@ from ._euler_lagrange import euler_lagrange, lagrange_dalembert, DISCRETE_CONSTR
 from ._dirac import lagrange_dirac, dirac_principle, DiracPrinciple
 from ._melnikov import PlanarHamiltonian, FourierModes, ThetaTail
 from ._rfde import LinearRFDE, History, StepsSolution, method_of_steps
-from ._rfde import NonlinearRFDE  # analysis: issue 14
+from ._rfde import NonlinearRFDE
 from ._groups import (MatrixGroup, Representation, representation, direct_sum, SO2, SO3, SE2, SE3, Rn,
                       product)
 from ._group_maps import GroupMap, cayley, expmap, group_map
@@ -45,6 +44,5 @@ __all__ = [
     "euler_poincare", "EP_RULES", "groups", "maps", "compose", "triple_jump", "COMPOSITIONS",
     "lagrange_dirac", "dirac_principle", "DiracPrinciple",
     "PlanarHamiltonian", "FourierModes", "ThetaTail",
-    "LinearRFDE", "History", "StepsSolution", "method_of_steps",
+    "LinearRFDE", "History", "StepsSolution", "method_of_steps", "NonlinearRFDE",
 ]
-__all__ += ["NonlinearRFDE"]  # analysis: issue 14

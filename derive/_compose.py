@@ -11,7 +11,15 @@ so the existing compiled loop (one Newton solve per step, block lower-triangular
 whole composition without any change to the driver. (Substituting the update expressions
 themselves instead would nest them: the group update g tau makes each entry refer to three of the
 previous ones, 3^j terms at sub-step j.) A composition of symplectic (momentum-preserving) steps is symplectic (preserves the same
-momenta); the triple jump of a symmetric step of order 2k has order 2k + 2.
+momenta).
+
+The order of the composition is what the theory proves from the sub-steps (docs/design.md,
+"Composition"): with sum gamma = 1, a composition of steps of order >= p has order >= p; it is
+symmetric when the coefficients are a palindrome and sub-step m + 1 - j is the adjoint of sub-step j
+(``DiscreteEquations.adjoint``), and a symmetric method has even order. Of one symmetric step of
+order p, a symmetric composition with sum gamma^(p+1) = 0 has order p + 2 (Hairer, Lubich & Wanner,
+Theorems II.3.2, II.4.1), applied level by level to nested compositions (the recursive triple
+jump). The triple jump of a step that is not symmetric (``left``) keeps the step's order, 1.
 
 Explicit time (Model(..., time=t)): the clock (t_0, k) is not chained like the other state. The
 base steps evaluate t_0 + (k + c) h with their own h; sub-step j is given the clock
@@ -30,6 +38,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Sequence
 
+import mpmath
 import sympy as sp
 
 from ._errors import no_strings
@@ -37,7 +46,7 @@ from ._equations import Blocks, DiscreteEquations
 from ._model import ModelError
 from ._time import CLOCK_BLOCK
 
-__all__ = ["compose", "triple_jump", "COMPOSITIONS"]
+__all__ = ["compose", "triple_jump", "COMPOSITIONS", "proved_order"]
 
 
 def triple_jump(order: int) -> tuple[sp.Expr, ...]:
@@ -76,8 +85,9 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
         floats): the composed step covers sum(gamma) h while the clock and ``Trajectory.t``
         advance by h. Negative fractions (the triple jump's middle step) are allowed.
     order : int, optional
-        The composed method's order, which the caller must know from the theory and tests (e.g. 4
-        for the triple jump of a symmetric second-order step). Default: the sub-steps' order.
+        The order to report, at most the order the composition is proved to have (see the module
+        docstring: 4 for the triple jump of a symmetric second-order step, but 1 for that of a
+        first-order step). Default: the proved order.
     name : str, optional
 
     Returns
@@ -92,7 +102,8 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
     ------
     ModelError
         If the schemes differ in state, inputs or parameters, the counts of schemes and
-        coefficients do not match, or the coefficients are not numbers summing to 1.
+        coefficients do not match, the coefficients are not numbers summing to 1, or ``order`` is
+        higher than the proved order (e.g. ``order=4`` for the triple jump of ``left``).
 
     Notes
     -----
@@ -135,8 +146,18 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
         problems.append("the coefficients must be numbers")
     elif gammas:
         problems += _unit_sum_problems(given, gammas)
+    if order is not None and (isinstance(order, bool) or not isinstance(order, int) or order < 1):
+        problems.append(f"order must be a positive int, got {order!r}")
     if problems:
         raise ModelError(what, problems)
+    proved, why = proved_order(subs, gammas, floats=any(isinstance(g, float) for g in given))
+    if order is not None and (proved is None or order > proved):
+        raise ModelError(what, [
+            f"order={order} is more than this composition can be proved to have ({why}); a symmetric "
+            "composition raises the order only of a symmetric step (midpoint, trapezoid, gauss<s>, or a "
+            "step followed by its adjoint). Leave order= out to report the proved order"
+            + (f" ({proved})" if proved is not None else "") + ", or compose a symmetric step"])
+    symmetric = _palindrome(gammas) and all(a.adjoint == b.key for a, b in zip(subs, reversed(subs)))
 
     base = subs[0]
     h = base.h
@@ -183,12 +204,12 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
     update = Blocks(tuple((bname, base.update[bname] if clock and bname == CLOCK_BLOCK   # (t_0, k + 1)
                            else tuple(current[s] for s in syms)) for bname, syms in state.items))
     coeffs = ", ".join(str(sp.N(g, 6)) for g in gammas)
-    return replace(
+    eqs = replace(
         base,
         name=name or base.name,
         scheme=f"compose[{' o '.join(e.scheme for e in reversed(subs)) if len(set(id(e) for e in subs)) > 1 else base.scheme} "
                f"x {len(gammas)}]",
-        order=order if order is not None else min((e.order or 0) for e in subs) or None,
+        order=order if order is not None else proved,
         residual=sp.Matrix(residual),
         unknowns=Blocks.from_pairs(unknowns),
         update=update,
@@ -199,7 +220,82 @@ def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Se
         + (("sub-step j at the times t_k + (gamma_1 + ... + gamma_{j-1} + c gamma_j) h; the clock advances "
              "once per composed step",) if clock else ()),
         functions=functions,
+        adjoint=None,
     )
+    return replace(eqs, adjoint=eqs.key) if symmetric else eqs
+
+
+def proved_order(subs: Sequence[DiscreteEquations], gammas: Sequence[sp.Expr], *,
+                 floats: bool = False) -> tuple[int | None, str]:
+    """(the order the composition of ``subs`` with step fractions ``gammas`` is proved to have,
+    the reason), from the sub-steps' ``order`` and ``adjoint`` (the module docstring; sum gamma = 1
+    is checked by the caller). None if a sub-step's order is unknown. ``floats``: the coefficients
+    were given as floats, so sums vanish to 1e-12 relative rather than to 40 digits.
+
+    Examples
+    --------
+    >>> from dmech import derive
+    >>> ex = derive.models.pendulum()
+    >>> proved_order([derive.euler_lagrange(ex.model, "midpoint")] * 3, derive.triple_jump(4))
+    (4, 'the triple jump of a symmetric step of order 2')
+    >>> proved_order([derive.euler_lagrange(ex.model, "left")] * 3, derive.triple_jump(4))[0]
+    1
+    """
+    orders = [e.order for e in subs]
+    if any(o is None for o in orders):
+        return None, "the order of a sub-step is not known"
+    p = min(orders)
+    mirrored = _palindrome(gammas) and all(a.adjoint == b.key for a, b in zip(subs, reversed(subs)))
+    if not mirrored:
+        lacking = next((e for e in subs if not e.symmetric), subs[0])
+        why = (f"{lacking.key} is not symmetric" if not lacking.symmetric
+               else "the coefficients are not a palindrome")
+        return p, f"{why}, so the composition keeps the sub-steps' order {p}"
+    p += p % 2                       # a symmetric method has even order
+    if len({e.key for e in subs}) > 1 or not subs[0].symmetric:
+        return p, f"a symmetric composition of a step and its adjoint, order {p}"
+    with mpmath.workdps(_DIGITS):
+        values = [mpmath.mpf(g) if floats else mpmath.mpf(sp.N(g, _DIGITS)) for g in gammas]
+        raised = _raised_order(values, p, _TINY_FLOAT if floats else _TINY_EXACT)
+    name = "the triple jump" if len(gammas) % 3 == 0 and raised > p else "a symmetric composition"
+    return raised, f"{name} of a symmetric step of order {p}"
+
+
+_DIGITS = 60            # working precision of the order conditions
+_TINY_EXACT = 1e-40     # |sum| below this (times its scale) is zero, for exact coefficients
+_TINY_FLOAT = 1e-12     # ... for coefficients given as floats
+
+
+def _palindrome(gammas) -> bool:
+    return all(a == b or sp.simplify(a - b) == 0 for a, b in zip(gammas, reversed(gammas)))
+
+
+def _raised_order(gammas: list, p: int, tiny: float) -> int:
+    """The order of the symmetric composition of one symmetric step of even order p with the
+    palindromic fractions ``gammas`` (mpmath numbers, sum 1): p + 2 if sum gamma^(p+1) = 0 (HLW
+    Theorem II.4.1 and symmetry), and, for fractions that factor as a nested composition
+    gamma = outer (x) inner (both palindromes), the order of the outer composition of the inner
+    one, level by level."""
+    def zero(x, scale=1) -> bool:
+        return abs(x) <= tiny * max(1, scale)
+
+    def palindrome(xs) -> bool:
+        return all(zero(a - b) for a, b in zip(xs, reversed(xs)))
+
+    n = len(gammas)
+    best = p + 2 if zero(mpmath.fsum(g**(p + 1) for g in gammas), mpmath.fsum(abs(g)**(p + 1) for g in gammas)) else p
+    for d in range(2, n):
+        if n % d:
+            continue
+        total = mpmath.fsum(gammas[:d])
+        if zero(total):
+            continue
+        inner = [g / total for g in gammas[:d]]
+        outer = [mpmath.fsum(gammas[i * d:(i + 1) * d]) for i in range(n // d)]
+        if all(zero(gammas[i * d + j] - outer[i] * inner[j]) for i in range(n // d) for j in range(d)) \
+                and palindrome(inner) and palindrome(outer):
+            best = max(best, _raised_order(outer, _raised_order(inner, p, tiny), tiny))
+    return best
 
 
 def _unit_sum_problems(given, gammas) -> list[str]:

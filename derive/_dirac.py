@@ -1,5 +1,5 @@
 """(±) discrete Lagrange–Dirac systems, derived from the discrete Lagrange–d'Alembert–Pontryagin
-principle (DESIGN.md §1.3; Peng & Yoshimura, arXiv:2411.09530; Leok & Ohsawa, FoCM 2011).
+principle (docs/design.md §1.3; Peng & Yoshimura, arXiv:2411.09530; Leok & Ohsawa, FoCM 2011).
 
 The derivation is carried out symbolically, not typed in:
 
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from ._discrete_lagrangian import continuous_partials, discrete_lagrangian, function_args, lagrangian_functions
-from ._equations import Blocks, DiscreteEquations
+from ._discrete_lagrangian import continuous_partials, discrete_lagrangian, state_energy
+from ._equations import Blocks, DiscreteEquations, step_key
 from ._model import Model, ModelError
 from ._rules import Rule, get_rule
 from ._symbols import internal, internals
@@ -50,7 +50,7 @@ INITIAL_DATA = ("qv", "qp", "q")
 RULE_ALIASES = {"phi+": "left", "phi-": "right"}
 
 _REFERENCE = ("Peng & Yoshimura, Discrete Dirac structures and discrete Lagrange–Dirac dynamical systems "
-              "in mechanics, arXiv:2411.09530; Leok & Ohsawa, FoCM 11 (2011); DESIGN.md §1.3")
+              "in mechanics, arXiv:2411.09530; Leok & Ohsawa, FoCM 11 (2011); docs/design.md §1.3")
 
 
 @dataclass(frozen=True)
@@ -323,7 +323,9 @@ def lagrange_dirac(model: Model, rule: "str | Rule" = "midpoint", variant: str =
         (+): state (q, p), unknowns (v, [interior points], lam). (-): state (q, p_bar) with
         p_bar_k = p_k + A(q_k)^T lam = D2 L_d(q_{k-1}, q_k), unknowns (v, [interior], lam) where lam
         is the multiplier of the delta v_{k-1} equation (the impulse at q_k). Invariants: 'energy'
-        (E at the step midpoint), 'p' (the Dirac momentum p_k) and 'constraint' (Delta^d rows / h).
+        (the energy of the state at t_k, p_k . w_k - L(q_k, w_k) with w_k the discrete curve's
+        velocity at t_k: the rule's order, as for euler_lagrange; docs/lagrange_dirac.md), 'p'
+        (the Dirac momentum p_k) and 'constraint' (Delta^d rows / h).
 
     Examples
     --------
@@ -383,10 +385,17 @@ def lagrange_dirac(model: Model, rule: "str | Rule" = "midpoint", variant: str =
 
     residual = sp.Matrix(first + interior_rows + constraint_rows)
     unknowns = [("v", cur.v), *interior_unknowns] + ([("lam", lam)] if m else [])
+    scheme = f"lagrange_dirac[{variant}{'' if P.constraint_set == variant else ', ' + P.constraint_set}]"
+    # The adjoint of a step: reverse it (k <-> k+1, h -> -h). A symmetric L_d is its own adjoint;
+    # the (+) principle (reaction at q_k, Delta^{d+}) then reverses into the (-) one (reaction at
+    # q_{k+1}, Delta^{d-}) and back. Without constraints both are the discrete Euler–Lagrange step.
+    adjoint = None
+    if rule_.symmetric and not m:
+        adjoint = step_key(scheme, rule_.name)
+    elif rule_.symmetric and P.constraint_set == variant:
+        adjoint = step_key(f"lagrange_dirac[{'-' if variant == '+' else '+'}]", rule_.name)
     return _assemble(model, rule_, cur, h, initial, state, update, residual, unknowns, p_dirac, constraint_rows,
-                     notes, constrained_order(model, rule_, P.constraint_set),
-                     f"lagrange_dirac[{variant}{'' if P.constraint_set == variant else ', ' + P.constraint_set}]",
-                     P.functions, clock)
+                     notes, constrained_order(model, rule_, P.constraint_set), scheme, P.functions, clock, adjoint)
 
 
 def _lagrange_dirac_nodes(model: Model, rule: Rule, variant: str, initial: str | None) -> DiscreteEquations:
@@ -416,22 +425,24 @@ def _lagrange_dirac_nodes(model: Model, rule: Rule, variant: str, initial: str |
                 *[(f"lam_{i + 1}", lam) for i, lam in enumerate(lams)]]
     notes = [f"constraints at the {len(rule.nodes)} quadrature nodes (constrained Galerkin): the (+) and (-) "
              "principles coincide; unknowns v_k, interior points, lam_i per node"]
+    # symmetric nodes and weights: reversing the step gives the same equations (its own adjoint)
+    scheme = f"lagrange_dirac[{variant}, nodes]"
     return _assemble(model, rule, cur, h, initial, Blocks.of(q=cur.q, p=cur.p), Blocks.of(q=cur.v, p=slot[-1]),
                      residual, unknowns, sp.Matrix(cur.p), rows, notes, constrained_order(model, rule, "nodes"),
-                     f"lagrange_dirac[{variant}, nodes]", Ld.functions, clock)
+                     scheme, Ld.functions, clock, step_key(scheme, rule.name) if rule.symmetric else None)
 
 
 def _assemble(model, rule_, cur, h, initial, state, update, residual, unknowns, p_dirac, constraint_rows, notes,
-              order, scheme, functions, clock=None) -> DiscreteEquations:
+              order, scheme, functions, clock=None, adjoint=None) -> DiscreteEquations:
     """Invariants, initial data, guesses and the DiscreteEquations of a Lagrange–Dirac step."""
     n, A = model.n, model.constraint_matrix()
     m = A.rows
     initial = _initial_mode(model, initial)
-    F = lagrangian_functions(model)
-    mid = function_args(model, tuple((a + b) / 2 for a, b in zip(cur.q, cur.v)),
-                        tuple((b - a) / h for a, b in zip(cur.q, cur.v)),
-                        None if clock is None else clock.at(h, sp.S.Half))
-    E = sum((Lv(*mid) * va for Lv, va in zip(F.Lv, mid[n:2 * n])), sp.S.Zero) - F.L(*mid)
+    # the energy of the state at t_k, as euler_lagrange and lagrange_dalembert report it:
+    # p_k . w_k - L(q_k, w_k), w_k the discrete curve's velocity at t_k (rule's order, see
+    # state_energy); p_k the Dirac momentum (the state p of (+), p_bar_k - A(q_k)^T lam of (-))
+    E = state_energy(model, rule_, [cur.q, *cur.c, cur.v], tuple(p_dirac), h,
+                     None if clock is None else clock.at(h, sp.S.Zero))
     invariants = {"energy": sp.Matrix([E]), "p": p_dirac}
     if m:
         invariants["constraint"] = sp.Matrix(constraint_rows) / h
@@ -486,6 +497,7 @@ def _assemble(model, rule_, cur, h, initial, state, update, residual, unknowns, 
         functions=functions,
         time=tb["time"],
         clock=tb["clock"],
+        adjoint=adjoint,
     )
 
 

@@ -9,7 +9,7 @@ e.g. ``dL_dtheta1(theta1/2 + theta1_next/2, ..., (theta1_next - theta1)/h)``, de
 ``DiscreteEquations.functions`` (as unevaluated ``Derivative(L, theta1)``). The solvers take
 these derivatives in CasADi, where they cost milliseconds; sympy's own differentiation of a
 20-link chain takes tens of seconds, and big expressions copied into every quadrature point make
-every later sympy operation slow (DESIGN.md §2). ``DiscreteEquations.explicit()`` expands them.
+every later sympy operation slow (docs/core_pipeline.md, "The waist and where derivatives are taken"). ``DiscreteEquations.explicit()`` expands them.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from ._model import Model, ModelError
 from ._rules import Rule
 
 __all__ = ["DiscreteLagrangian", "discrete_lagrangian", "continuous_partials", "lagrangian_functions",
-           "LagrangianFunctions", "function_args", "unevaluated_derivative"]
+           "LagrangianFunctions", "function_args", "unevaluated_derivative", "state_energy"]
 
 
 @dataclass(frozen=True)
@@ -132,3 +132,21 @@ def discrete_lagrangian(model: Model, rule: Rule, points: list, h: sp.Symbol, t:
                 if F is not None and phi[i][j] != 0:
                     force[j][a] += h * b * phi[i][j] * F[a]
     return DiscreteLagrangian(points, value, [tuple(s) for s in slot], [tuple(f) for f in force], F_.definitions)
+
+
+def state_energy(model: Model, rule: Rule, points, p, h, t=None) -> sp.Expr:
+    """The energy H(q_k, p_k) of the scheme's own state at t_k, to the rule's order (the ``energy``
+    invariant of euler_lagrange, lagrange_dalembert and lagrange_dirac).
+
+    ``p . w - L(q_k, w)`` is stationary in w at the Legendre velocity v(q_k, p_k), where it equals
+    H(q_k, p_k); at w = the discrete curve's velocity at t_k (the Galerkin polynomial through the
+    control points ``points``, w - v = O(h^degree)) it differs from H by -(1/2) dw^T (d2L/dv2) dw
+    = O(h^(2 degree)), the order of Gauss rules (for the degree-1 rules, O(h^2)). No linear solve,
+    and no evaluation the residual does not already imply: one L per step. ``t``: the time t_k
+    for a non-autonomous model.
+    """
+    tau = sp.Symbol("tau")
+    d0 = [sp.diff(b, tau).subs(tau, 0) for b in rule.basis(tau)]
+    w = [sum((c * pt[a] for c, pt in zip(d0, points) if c != 0), sp.S.Zero) / h for a in range(model.n)]
+    L = lagrangian_functions(model).L
+    return sp.Add(*[pa * wa for pa, wa in zip(p, w)]) - L(*function_args(model, model.q, w, t))

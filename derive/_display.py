@@ -22,14 +22,30 @@ are untouched. Names that already carry a sub- or superscript are merged (``x_{1
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any, Mapping, Protocol
 
 import sympy as sp
 
-if TYPE_CHECKING:
-    from ._equations import DiscreteEquations
+__all__ = ["Displayed", "display_names", "latex_rows", "with_scripts"]
 
-__all__ = ["display_names", "latex_rows", "with_scripts"]
+
+class Displayed(Protocol):
+    """What the display reads of a :class:`~derive.DiscreteEquations` (this module sits below
+    derive/_equations.py, which shows its equations through :func:`repr_latex`). The blocks are
+    ``Blocks``: iterable as (name, entries), with ``in``, ``[name]`` and ``flat()``."""
+
+    scheme: str
+    rule: str
+    order: int | None
+    h: sp.Symbol
+    params: tuple[sp.Symbol, ...]
+    state: Any
+    unknowns: Any
+    inputs: Any
+    initial_data: Any
+    update: Any
+    residual: sp.Matrix
+    functions: Mapping[str, Any]
 
 
 def _split_tail(tex: str, marker: str) -> tuple[str, str | None]:
@@ -86,7 +102,7 @@ def accented(tex: str, accent: str = r"\dot") -> str:
 _MULTIPLIERS = {"mu": r"\mu", "lam": r"\lambda"}
 
 
-def _names(eqs: "DiscreteEquations") -> tuple[dict[sp.Symbol, str], dict[sp.Symbol, str]]:
+def _names(eqs: Displayed) -> tuple[dict[sp.Symbol, str], dict[sp.Symbol, str]]:
     """(name of every symbol, name of each state symbol at the next step)."""
     plain = sp.latex
     names: dict[sp.Symbol, str] = {}
@@ -133,12 +149,12 @@ def _names(eqs: "DiscreteEquations") -> tuple[dict[sp.Symbol, str], dict[sp.Symb
     return names, nxt
 
 
-def display_names(eqs: "DiscreteEquations") -> dict[sp.Symbol, str]:
+def display_names(eqs: Displayed) -> dict[sp.Symbol, str]:
     """LaTeX name of every symbol of ``eqs``, by its role in the blocks (see the module table)."""
     return _names(eqs)[0]
 
 
-def _function_names(eqs: "DiscreteEquations", names: dict[sp.Symbol, str]) -> dict[str, str]:
+def _function_names(eqs: Displayed, names: dict[sp.Symbol, str]) -> dict[str, str]:
     """LaTeX of the named functions: ``\\partial_{\\dot{\\theta}} L`` for a first derivative of ``L``."""
     by_expr = {f.expr: k for k, f in eqs.functions.items()}
     # a function's arguments are slots: (q, v) of the model for L and its partials, shown
@@ -177,7 +193,7 @@ def _show(e: sp.Basic, fnames: dict[str, str]) -> sp.Basic:
                      lambda x: _Call(sp.Symbol(fnames[x.func.__name__]), *x.args))
 
 
-def latex_rows(eqs: "DiscreteEquations") -> list[tuple[str, str]]:
+def latex_rows(eqs: Displayed) -> list[tuple[str, str]]:
     """The step as (left, right) LaTeX pairs: residual rows ``r = 0``, then the state update.
 
     Rows ``q_{k+1} = q_{k+1}`` (an update that is an unknown itself) are left out.
@@ -194,7 +210,7 @@ def latex_rows(eqs: "DiscreteEquations") -> list[tuple[str, str]]:
     return rows
 
 
-def header(eqs: "DiscreteEquations") -> str:
+def header(eqs: Displayed) -> str:
     """``\\text{scheme (rule, order)}; unknowns (...)`` as LaTeX."""
     names = display_names(eqs)
     scheme = eqs.scheme.replace("_", r"\_")
@@ -202,7 +218,7 @@ def header(eqs: "DiscreteEquations") -> str:
     return rf"\text{{{scheme} ({eqs.rule}, order {eqs.order}); unknowns }}\left({unknowns}\right)"
 
 
-def repr_latex(eqs: "DiscreteEquations") -> str:
+def repr_latex(eqs: Displayed) -> str:
     """The whole step for Jupyter: one ``aligned`` environment."""
     rows = [header(eqs)] + [f"{left} &= {right}" for left, right in latex_rows(eqs)]
     return r"$$\begin{aligned}" + r"\\ ".join(rows) + r"\end{aligned}$$"

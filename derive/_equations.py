@@ -14,9 +14,10 @@ from typing import Iterator, Mapping
 
 import sympy as sp
 
-from ._errors import no_strings
+from ._display import repr_latex
+from ._errors import ModelError, no_strings
 
-__all__ = ["Blocks", "DiscreteEquations", "NamedFunction"]
+__all__ = ["Blocks", "DiscreteEquations", "NamedFunction", "step_key"]
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,11 @@ def _free_symbols(e: sp.Basic, bases: dict) -> set:
     return out
 
 
+def step_key(scheme: str, rule: str) -> str:
+    """``"<scheme>/<rule>"``: what :attr:`DiscreteEquations.adjoint` names a step by."""
+    return f"{scheme}/{rule}"
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class DiscreteEquations:
     """Discrete equations of one scheme, ready for any solver.
@@ -177,6 +183,12 @@ class DiscreteEquations:
     clock : Expr or None
         t_k as an expression of the state and h (t_0 + k h), for solvers that need the time of a
         node (running costs, ``Trajectory.t``).
+    adjoint : str or None
+        The step's adjoint Phi*_h = (Phi_{-h})^{-1}, derived from the same model, named by
+        :func:`step_key` (scheme and rule), when the derivation knows it: the step's own key for a
+        symmetric step (:attr:`symmetric`), e.g. ``lagrange_dirac[-]/midpoint`` for
+        ``lagrange_dirac[+]/midpoint`` on a nonholonomic model. None if not known.
+        :func:`derive.compose` proves a composition's order from it (docs/design.md, "Composition").
 
     Notes
     -----
@@ -206,6 +218,18 @@ class DiscreteEquations:
     functions: dict[str, NamedFunction] = field(default_factory=dict)
     time: sp.Symbol | None = None
     clock: sp.Expr | None = None
+    adjoint: str | None = None
+
+    @property
+    def key(self) -> str:
+        """:func:`step_key` of this step (its scheme and rule)."""
+        return step_key(self.scheme, self.rule)
+
+    @property
+    def symmetric(self) -> bool:
+        """Whether the step is its own adjoint (Phi*_h = Phi_h), so its order is even and symmetric
+        compositions of it raise the order (Hairer, Lubich & Wanner, §II.3-II.4)."""
+        return self.adjoint == self.key
 
     def __post_init__(self):
         problems = []
@@ -235,7 +259,6 @@ class DiscreteEquations:
             if extra:
                 problems.append(f"function {fname} uses symbols outside its arguments and params: {sorted(map(str, extra))}")
         if problems:
-            from ._model import ModelError
             raise ModelError(f"DiscreteEquations {self.name!r}", problems)
 
     # -- views -------------------------------------------------------------------------------
@@ -279,9 +302,7 @@ class DiscreteEquations:
         return eqs
 
     def _repr_latex_(self) -> str:
-        from ._display import repr_latex  # display names from the blocks, see derive/_display.py
-
-        return repr_latex(self)
+        return repr_latex(self)   # display names from the blocks, see derive/_display.py
 
     def __str__(self) -> str:
         lines = [f"{self.scheme} [{self.rule}, order {self.order}] for {self.name!r}",

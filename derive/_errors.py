@@ -1,4 +1,5 @@
-"""The error base class shared by every dmech error, and the guard against strings as code.
+"""The error classes shared by every dmech module (:class:`DmechError`, :class:`ModelError`), and the
+guard against strings as code.
 
 Every dmech exception derives from :class:`DmechError` *and* from ``ValueError`` (bad input) or
 ``RuntimeError`` (a computation failed), so ``except ValueError`` keeps working. They pickle
@@ -8,11 +9,11 @@ instead of hanging it.
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import sympy as sp
 
-__all__ = ["DmechError", "no_strings", "name_problem"]
+__all__ = ["DmechError", "ModelError", "no_strings", "name_problem"]
 
 
 def _rebuild(cls, args, state):
@@ -27,6 +28,16 @@ class DmechError(Exception):
 
     def __reduce__(self):
         return (_rebuild, (type(self), self.args, dict(self.__dict__)))
+
+
+class ModelError(DmechError, ValueError):
+    """A model (or another symbolic input) is malformed; the message lists every problem."""
+
+    def __init__(self, what: str, problems: Sequence[str]):
+        self.problems = tuple(problems)
+        lines = "\n".join(f"  {i + 1}. {p}" for i, p in enumerate(self.problems))
+        n = len(self.problems)
+        super().__init__(f"{what}: {n} problem{'s' if n != 1 else ''} found\n{lines}")
 
 
 def no_strings(value, what: str):

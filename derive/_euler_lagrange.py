@@ -5,15 +5,15 @@
     phi(q_{k+1}) = 0,    A(q_c)(q_{k+1} - q_k) = 0        (discrete constraint set Delta^d)
     p_{k+1} = D2 L_d(q_k, q_{k+1}) + f^+_k
 
-(DESIGN.md §1.1; Marsden & West 2001 §3.2–3.4; Cortés & Martínez 2001 for Delta^d.)
+(docs/design.md §1.1; Marsden & West 2001 §3.2–3.4; Cortés & Martínez 2001 for Delta^d.)
 """
 from __future__ import annotations
 
 import sympy as sp
 
 from ._dirac import constrained_order, default_constraint_set, node_constraints
-from ._discrete_lagrangian import continuous_partials, discrete_lagrangian, function_args, lagrangian_functions
-from ._equations import Blocks, DiscreteEquations
+from ._discrete_lagrangian import continuous_partials, discrete_lagrangian, state_energy
+from ._equations import Blocks, DiscreteEquations, step_key
 from ._model import Model, ModelError
 from ._rules import Rule, get_rule
 from ._symbols import internal, internals
@@ -34,23 +34,6 @@ def step_symbols(model: Model, rule: Rule):
     q_next = internals(f"{s}_next" for s in model.q)
     interior = [internals(f"{s}_c{j}" for s in model.q) for j in range(1, rule.degree)]
     return h, p, q_next, interior
-
-
-def state_energy(model: Model, rule: Rule, points, p, h, t=None) -> sp.Expr:
-    """The energy H(q_k, p_k) of the scheme's own state, to the rule's order.
-
-    ``p . w - L(q_k, w)`` is stationary in w at the Legendre velocity v(q_k, p_k), where it equals
-    H(q_k, p_k); at w = the discrete curve's velocity at t_k (the Galerkin polynomial through the
-    control points ``points``, w - v = O(h^degree)) it differs from H by -(1/2) dw^T (d2L/dv2) dw
-    = O(h^(2 degree)), the order of Gauss rules (for the degree-1 rules, O(h^2)). No linear solve,
-    and no evaluation the residual does not already imply: one L per step. ``t``: the time t_k
-    for a non-autonomous model.
-    """
-    tau = sp.Symbol("tau")
-    d0 = [sp.diff(b, tau).subs(tau, 0) for b in rule.basis(tau)]
-    w = [sum((c * pt[a] for c, pt in zip(d0, points) if c != 0), sp.S.Zero) / h for a in range(model.n)]
-    L = lagrangian_functions(model).L
-    return sp.Add(*[pa * wa for pa, wa in zip(p, w)]) - L(*function_args(model, model.q, w, t))
 
 
 def euler_lagrange(model: Model, rule: "str | Rule" = "midpoint") -> DiscreteEquations:
@@ -204,7 +187,7 @@ def _position_momentum(model: Model, rule: Rule, discrete_constraint, scheme: st
     return DiscreteEquations(
         name=model.name,
         scheme=scheme if discrete_constraint is None else f"{scheme}[{discrete_constraint}]",
-        reference="Marsden & West, Acta Numerica 10 (2001) §3; DESIGN.md §1.1",
+        reference="Marsden & West, Acta Numerica 10 (2001) §3; docs/design.md §1.1",
         rule=rule.name,
         # Measured (tests/test_constrained_orders.py): constraints at the control points keep gauss2 at order 4
         # but cap gauss3 at 4 (a planar pendulum in Cartesian coordinates, errors h^4).
@@ -227,4 +210,8 @@ def _position_momentum(model: Model, rule: Rule, discrete_constraint, scheme: st
         functions=Ld.functions,
         time=tb["time"],
         clock=tb["clock"],
+        # unconstrained (forces and explicit time allowed): L_d of a symmetric rule is self-adjoint,
+        # L_d*(q0, q1; h) = -L_d(q1, q0; -h) = L_d, and so is the step; constraints: not established
+        adjoint=(step_key(scheme, rule.name) if rule.symmetric and not (model.holonomic or model.nonholonomic)
+                 else None),
     )

@@ -1,6 +1,6 @@
 """Reduced models on Q x G and their discrete Euler–Poincaré equations with advected parameters.
 
-DESIGN.md §1.2 (Ono, Fiori & Peng, arXiv:2501.12940). The reduced discrete Lagrangian of step k is
+docs/design.md §1.2 (Ono, Fiori & Peng, arXiv:2501.12940). The reduced discrete Lagrangian of step k is
 
     l^d_k = h [ b0 l(eta_k, nu_k, xi_k, a_k) + b1 l(eta_{k+1}, nu^+_k, xi_k, a_{k+1}) ]
 
@@ -19,7 +19,7 @@ where the incoming momenta are carried as state:
     pi_{k+1} = b0 L*_{tau(h xi_k)} A_nu,k + b1 (h B_eta,k + B_nu,k + h F^B_k)
 
 and g_{k+1} = g_k tau(h xi_k), a_{k+1} = tau(-h xi_k) a_k, eta_{k+1} = tau(-h xi_k)(eta_k + h nu_k).
-For the left rule these are exactly (EP-xi), (EP-eta) of DESIGN.md §1.2. dtau^{-1}, its dual, the
+For the left rule these are exactly (EP-xi), (EP-eta) of docs/design.md §1.2. dtau^{-1}, its dual, the
 diamonds and L* all come from the group map and the representations.
 """
 from __future__ import annotations
@@ -30,13 +30,13 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from ._equations import Blocks, DiscreteEquations, NamedFunction
+from ._equations import Blocks, DiscreteEquations, NamedFunction, step_key
 from ._group_maps import GroupMap
 from ._groups import ORIENTATION_CHECK, MatrixGroup, Representation
-from ._model import ModelError, _narrowing_problem, _velocity_hessian_singular
+from ._errors import ModelError, name_problem, no_strings
+from ._model import narrowing_problem, scalar_lagrangian, velocity_hessian_singular
 from ._time import no_time_hint
 from ._rules import Rule, get_rule
-from ._errors import name_problem, no_strings
 from ._symbols import internal, internals
 
 __all__ = ["Advected", "Shape", "ReducedModel", "euler_poincare", "EP_RULES"]
@@ -151,7 +151,10 @@ class ReducedModel:
         set_("kelvin_noether", tuple((str(k), tuple(sp.sympify(e) for e in v)) for k, v in kn))
         for k in ("xi", "params", "advected", "torques", "forces", "inputs"):
             set_(k, tuple(getattr(self, k) or ()))
-        set_("lagrangian", sp.sympify(self.lagrangian))
+        ell, problem = scalar_lagrangian(self.lagrangian, "l(xi, eta, nu, a; params)")
+        if problem:
+            raise ModelError(f"ReducedModel {self.name!r}", [problem])
+        set_("lagrangian", ell)
         set_("torques", tuple(sp.sympify(t) for t in self.torques))
         set_("forces", tuple(sp.sympify(f) for f in self.forces))
         problems: list[str] = []
@@ -164,7 +167,7 @@ class ReducedModel:
         advected_syms = [x for a in self.advected if isinstance(a, Advected) for x in a.symbols]
         for syms, what in ((self.xi, "algebra velocities xi"), (self.inputs, "inputs"),
                            (advected_syms, "advected quantities"), (shape_syms, "shape variables")):
-            if problem := _narrowing_problem(syms, what, None):   # they range over R: see Model
+            if problem := narrowing_problem(syms, what, None):   # they range over R: see Model
                 problems.append(problem)
         if len(self.xi) != G.dim:
             problems.append(f"{len(self.xi)} algebra symbols xi given but {G.name} has dimension {G.dim}; "
@@ -235,7 +238,7 @@ class ReducedModel:
         problems += _check_kelvin_noether(self, adv_syms)
         if not problems:
             vel = [*self.xi, *nu]
-            if _velocity_hessian_singular(self.lagrangian, [*eta, *adv_syms], vel, self.params):
+            if velocity_hessian_singular(self.lagrangian, [*eta, *adv_syms], vel, self.params):
                 problems.append("the Hessian of l in (xi, nu) is singular: the discrete Legendre map is not "
                                 "invertible and Newton's method cannot solve the step")
         if problems:
@@ -550,7 +553,7 @@ def euler_poincare(model: ReducedModel, tau: GroupMap, rule: "str | Rule" = "lef
     return DiscreteEquations(
         name=name or m.name,
         scheme=f"euler_poincare[{tau.name}]",
-        reference="Ono, Fiori & Peng, arXiv:2501.12940; DESIGN.md §1.2",
+        reference="Ono, Fiori & Peng, arXiv:2501.12940; docs/design.md §1.2",
         rule=rule_name,
         order=order,
         h=h,
@@ -568,4 +571,7 @@ def euler_poincare(model: ReducedModel, tau: GroupMap, rule: "str | Rule" = "lef
         consistency=consistency,
         notes=notes,
         functions=fns,
+        # the trapezoid l^d_k is symmetric under reversal (tau(-xi) = tau(xi)^{-1}, checked for
+        # every group map): the step is its own adjoint
+        adjoint=step_key(f"euler_poincare[{tau.name}]", rule_name) if symmetric else None,
     )

@@ -24,11 +24,12 @@ import random
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
+import mpmath
 import sympy as sp
 
-from ._errors import name_problem, no_strings
-from ._groups import MatrixGroup, _mat, _se_basis, _so3_basis
-from ._model import ModelError
+from ._equations import NamedFunction
+from ._errors import ModelError, name_problem, no_strings
+from ._groups import MatrixGroup, as_matrix, hat3, se_basis, so3_basis
 
 __all__ = ["GroupMap", "cayley", "expmap", "group_map", "derive_dtau"]
 
@@ -57,7 +58,7 @@ class GroupMap:
 
     Examples
     --------
-    >>> from ._groups import SO3, hat3
+    >>> from dmech.derive._groups import SO3, hat3
     >>> tau = cayley(SO3())
     >>> x = sp.Matrix(tau.xi)
     >>> sp.simplify(tau.dtau_inv(x) - (sp.eye(3) - hat3(x) / 2 + x * x.T / 4)) == sp.zeros(3, 3)
@@ -86,7 +87,6 @@ class GroupMap:
     def _functions(self) -> tuple[dict, dict]:
         """Named functions of tau's entries and of dtau^{-1} (closed forms) or dtau (user maps):
         {kind: matrix of FunctionClass or constant entries}, {name: NamedFunction}."""
-        from ._equations import NamedFunction
         if "named" not in self._cache:
             kinds, defs = {}, {}
 
@@ -133,8 +133,24 @@ class GroupMap:
     def dtau_inv(self, x) -> sp.Matrix:
         """dtau^{-1}_x, the inverse of the right-trivialised tangent.
 
-        For user maps this inverts dtau_x; meant for numbers (the equations never use it)."""
+        For user maps this inverts dtau_x at a point given by numbers (the equations never use it:
+        euler_poincare works with dtau itself).
+
+        Raises
+        ------
+        ModelError
+            For a user map at a point holding symbols: the symbolic inverse of a user's dtau is a
+            sympy ``inv``/``expand`` of unbounded size (minutes for a Rodrigues-type map), so it is
+            refused instead of started.
+        """
         if self.dtau_inv_matrix is None:
+            x = [sp.sympify(v) for v in no_strings(x, f"{self.name}.dtau_inv(x)")]
+            if symbolic := sorted({str(a) for v in x for a in v.free_symbols}):
+                raise ModelError(f"{self.name}.dtau_inv(x)", [
+                    f"x holds the symbols {symbolic}: the inverse of a user-given map's dtau is computed "
+                    "for numbers only (a symbolic inverse is unbounded sympy work); pass numbers, e.g. "
+                    f"tau.dtau_inv([0.1] * {self.group.dim}), or use derive.cayley / derive.expmap, whose "
+                    "dtau^{-1} is in closed form"])
             return self.dtau(x).inv()
         return self._at(self.dtau_inv_matrix, x)
 
@@ -185,7 +201,7 @@ def _cayley_tau(G: MatrixGroup, xi) -> sp.Matrix:
         return sp.diag(*[_cayley_tau(F, x) for F, x in zip(G.factors, G.split(xi))])
     X = G.hat(xi)
     I = G.identity
-    if G.family in ("SO3", "SE3") and G.basis == (_so3_basis() if G.family == "SO3" else _se_basis(3)):
+    if G.family in ("SO3", "SE3") and G.basis == (so3_basis() if G.family == "SO3" else se_basis(3)):
         # closed form (hat(w)^3 = -|w|^2 hat(w)): (I - W/2)^{-1} = I + c/2 (W + W^2/2) and
         # cay(w) = I + c (W + W^2/2), c = 4 / (4 + |w|^2); one shared denominator instead of nine
         # factored fractions makes every step function that uses tau smaller
@@ -263,7 +279,6 @@ def _exp_tau(G: MatrixGroup, xi) -> sp.Matrix:
         return _with_coefficients(lambda A, B: sp.Matrix.vstack(
             sp.Matrix.hstack(R, (A * sp.eye(2) + B * w * J) * v), sp.Matrix([[0, 0, 1]])), [_A(s), _B(s)])
     if f == "SE3":
-        from ._groups import hat3
         W, v = hat3(xi[:3]), sp.Matrix(xi[3:])
         s = G.rotation_angle_sq(xi)
         W2 = W * W
@@ -345,7 +360,6 @@ _SERIES_ORDER = 30        # Taylor order in |xi| of the removable-singularity br
 
 def _numeric(T: sp.Matrix, gen, what: str):
     """tau as an mpmath function of the algebra coordinates, or a clear error."""
-    import mpmath
     undefined = sorted({str(a.func) for a in T.atoms(sp.core.function.AppliedUndef)})
     if undefined or T.atoms(sp.Integral, sp.Sum, sp.Derivative, sp.Limit):
         raise ModelError(what, [f"tau cannot be evaluated: it holds undefined functions {undefined} or unevaluated "
@@ -365,8 +379,26 @@ def _numeric(T: sp.Matrix, gen, what: str):
     return call
 
 
+def _value_at_zero(f, regular: sp.Matrix | None, gen) -> "mpmath.matrix":
+    """tau(0): ``f`` at 0, or, for a removable singularity at 0 (``regular`` = tau with its Taylor
+    branch, see :func:`_regularise`), that branch at 0 (the series' constant terms: the exact limit
+    to _DPS digits). Evaluating tau near 0 instead is off by O(|xi|): exp(c xi) written as Rodrigues
+    differs from e by c 1e-20 at xi = 1e-20, more than the tolerance for c > 1."""
+    if regular is not None:
+        at0 = regular.xreplace({x: 0 for x in gen})
+        with mpmath.workdps(max(_DPS, mpmath.mp.dps)):
+            try:
+                return mpmath.matrix([[mpmath.mpf(sp.N(at0[i, j], _DPS)) for j in range(at0.cols)]
+                                      for i in range(at0.rows)])
+            except TypeError as exc:   # a symbol or complex number left: not a finite real limit
+                raise ArithmeticError(f"tau(0) = {at0.tolist()} is not a finite real matrix") from exc
+    T0 = f([0] * len(gen))
+    if not all(mpmath.isfinite(v) for v in T0):
+        raise ArithmeticError("tau(0) is not finite")
+    return T0
+
+
 def _maxabs(M) -> float:
-    import mpmath
     return float(max((abs(v) for v in M), default=mpmath.mpf(0)))
 
 
@@ -413,7 +445,6 @@ def _regularise(T: sp.Matrix, gen, what: str) -> tuple[sp.Matrix, bool]:
     def series(e):
         """Taylor polynomial in b = t^2 of a function of t alone, from its values on the circle
         |t| = 1 (discrete Cauchy integral, 30 digits): bounded work, no symbolic series."""
-        import mpmath
         if e not in cache:
             f = sp.lambdify(t, e, modules="mpmath")
             N = 2 * _SERIES_ORDER + 4
@@ -454,7 +485,6 @@ def _dtau_functions(G: MatrixGroup, T: sp.Matrix, gen, prefix: str) -> tuple[sp.
     The entries of tau are named functions too (``{prefix}_tau_a_b``, own arguments), so dtau's
     definitions stay small: unevaluated derivatives of tau's entries times tau(-xi)'s entries,
     differentiated by CasADi's AD when compiled; nothing is expanded or simplified here."""
-    from ._equations import NamedFunction
     z = tuple(sp.Dummy(f"z{i + 1}", real=True) for i in range(len(gen)))
     defs, tau_fn = {}, {}
     for a in range(G.size):
@@ -524,26 +554,25 @@ def group_map(G: MatrixGroup, tau, xi: Sequence[sp.Symbol] | None = None, *, nam
 
     Examples
     --------
-    >>> from ._groups import SO2
+    >>> from dmech.derive._groups import SO2
     >>> w = sp.Symbol("w")
     >>> tau = group_map(SO2(), sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]]), [w])
     >>> tau.dtau([0.3])
     Matrix([[1.0]])
     """
-    import mpmath
     what = f"group_map({G.name}, {name!r})"
     if problem := name_problem(name):   # it names generated functions: the model-name rule
         raise ModelError(what, [problem])
     gen = _xi_symbols(G)
     if callable(tau) and not isinstance(tau, sp.MatrixBase):
-        T = _mat(tau(sp.Matrix(gen)), "tau(xi) returned by the callable")
+        T = as_matrix(tau(sp.Matrix(gen)), "tau(xi) returned by the callable")
     else:
         if xi is None:
             raise ModelError(what, ["tau is a Matrix: pass xi=, the algebra symbols it is written in"])
         xi = list(xi)
         if len(xi) != G.dim:
             raise ModelError(what, [f"{len(xi)} algebra symbols given; {G.name} has dimension {G.dim}"])
-        T = _mat(tau, what).xreplace(dict(zip(xi, gen)))
+        T = as_matrix(tau, what).xreplace(dict(zip(xi, gen)))
     if T.shape != (G.size, G.size):
         raise ModelError(what, [f"tau(xi) has shape {T.shape}; {G.name} elements are {G.size} x {G.size}"])
     extra = T.free_symbols - set(gen)
@@ -556,14 +585,8 @@ def group_map(G: MatrixGroup, tau, xi: Sequence[sp.Symbol] | None = None, *, nam
     E = mpmath.matrix(e.tolist())
     problems = []
     try:
-        try:
-            T0 = f([0] * d)
-            if not all(mpmath.isfinite(v) for v in T0):
-                raise ArithmeticError("not finite")
-        except ArithmeticError:   # a removable singularity: the limit, from 50-digit values near 0
-            with mpmath.workdps(50):
-                T0 = f([mpmath.mpf(10) ** -20] * d)
-        if _maxabs(T0 - E) > _TOL:
+        T0 = _value_at_zero(f, T if regularised else None, gen)
+        if _maxabs(T0 - E) > _TOL * max(1.0, _maxabs(T0)):
             problems.append(f"tau(0) = {[[float(T0[i, j]) for j in range(G.size)] for i in range(G.size)]} is not the "
                             "identity e; a group difference map needs tau(0) = e")
         pts = [[rng.uniform(-0.9, 0.9) for _ in range(d)] for _ in range(points)]

@@ -7,7 +7,7 @@ is ``MatrixGroup("name", basis)`` (the basis is checked to span a Lie algebra).
 
 A :class:`Representation` is a linear action g -> rho(g) on a vector space; its algebra matrices
 A_i = d rho(e)[E_i] are derived (``zeta . x = sum_i zeta_i A_i x``). From them follow, with the
-conventions of DESIGN.md §1.2,
+conventions of docs/design.md §1.2,
 
     diamond:          <kappa <> x, zeta> = -<kappa, zeta . x>,   (kappa <> x)_i = -kappa^T A_i x
     cotangent lift:   <L*_g p, w> = <p, g . w>,                  L*_g p = rho(g)^T p
@@ -23,8 +23,7 @@ from typing import Callable, Sequence
 
 import sympy as sp
 
-from ._errors import no_strings
-from ._model import ModelError
+from ._errors import ModelError, no_strings
 
 __all__ = ["MatrixGroup", "Representation", "representation", "direct_sum",
            "SO2", "SO3", "SE2", "SE3", "Rn", "product", "hat3"]
@@ -46,7 +45,7 @@ def _vec(m: sp.Matrix) -> sp.Matrix:
     return sp.Matrix(list(m))
 
 
-def _mat(x, what: str) -> sp.Matrix:
+def as_matrix(x, what: str) -> sp.Matrix:
     """sp.Matrix(x) of a user's argument (a new mutable matrix, as before), strings refused first:
     sympify would run them as code."""
     return sp.Matrix(no_strings(x, what))
@@ -187,11 +186,11 @@ class MatrixGroup:
 
     def vee(self, X: sp.Matrix) -> sp.Matrix:
         """Coordinates of an algebra element X in the basis (X must lie in the algebra)."""
-        return (self._Bpinv * _vec(_mat(X, f"{self.name}.vee"))).applyfunc(sp.expand)
+        return (self._Bpinv * _vec(as_matrix(X, f"{self.name}.vee"))).applyfunc(sp.expand)
 
     def in_algebra_residual(self, X: sp.Matrix) -> sp.Matrix:
         """X - hat(vee(X)): zero iff X lies in the algebra."""
-        return _mat(X, f"{self.name}.in_algebra_residual") - self.hat(self.vee(X))
+        return as_matrix(X, f"{self.name}.in_algebra_residual") - self.hat(self.vee(X))
 
     def bracket(self, x, y) -> sp.Matrix:
         """[x, y] in coordinates."""
@@ -209,10 +208,10 @@ class MatrixGroup:
         Closed forms for SO(3) (Ad_R = R) and SE(3) ([[R, 0], [hat(p) R, R]]) in their built-in
         bases: the generic products and expansion of symbolic 4 x 4 matrices cost a large share
         of an SE(3) derivation."""
-        g = _mat(g, "a group element")
-        if self.family == "SO3" and self.basis == _so3_basis():
+        g = as_matrix(g, "a group element")
+        if self.family == "SO3" and self.basis == so3_basis():
             return g
-        if self.family == "SE3" and self.basis == _se_basis(3):
+        if self.family == "SE3" and self.basis == se_basis(3):
             R, p = g[:3, :3], g[:3, 3]
             return sp.Matrix.vstack(sp.Matrix.hstack(R, sp.zeros(3, 3)), sp.Matrix.hstack(hat3(p) * R, R))
         gi = self.inverse(g)
@@ -226,7 +225,7 @@ class MatrixGroup:
     # -- closed forms ---------------------------------------------------------------------------
     def inverse(self, g: sp.Matrix) -> sp.Matrix:
         """g^{-1}, in closed form for the built-in families (valid on the group)."""
-        g = _mat(g, "a group element")
+        g = as_matrix(g, "a group element")
         f = self.family
         if f in ("SO2", "SO3"):
             return g.T
@@ -245,7 +244,7 @@ class MatrixGroup:
 
     def defect(self, g: sp.Matrix) -> sp.Matrix:
         """Expressions that vanish on the group (orthogonality R^T R = I, upper triangle)."""
-        g = _mat(g, "a group element")
+        g = as_matrix(g, "a group element")
         f = self.family
         if f in _ROTATION_SIZE:
             k = _ROTATION_SIZE[f]
@@ -262,7 +261,7 @@ class MatrixGroup:
         -2 on the other component of the orthogonal matrices (a reflection, which R^T R = I alone
         lets through). Not a constraint of the manifold (its gradient lies in the span of the
         orthogonality rows): a check of the initial data only."""
-        g = _mat(g, "a group element")
+        g = as_matrix(g, "a group element")
         f = self.family
         if f in _ROTATION_SIZE:
             k = _ROTATION_SIZE[f]
@@ -369,18 +368,18 @@ def _direct_sum_action(reps: tuple, g: sp.Matrix) -> sp.Matrix:
 
 # -- built-in groups --------------------------------------------------------------------------
 
-def _so3_basis() -> tuple[sp.Matrix, ...]:
+def so3_basis() -> tuple[sp.Matrix, ...]:
     return tuple(hat3([1 if k == i else 0 for k in range(3)]) for i in range(3))
 
 
-def _se_basis(k: int) -> tuple[sp.Matrix, ...]:
-    rot = _so3_basis() if k == 3 else SO2().basis
+def se_basis(k: int) -> tuple[sp.Matrix, ...]:
+    rot = so3_basis() if k == 3 else SO2().basis
     return tuple([sp.diag(E, sp.zeros(1, 1)) for E in rot] + [_unit(k + 1, i, k) for i in range(k)])
 
 
 def SO3() -> MatrixGroup:
     """Rotations of R^3; basis hat(e_i), so hat(w) x = w x x."""
-    return MatrixGroup("SO3", _so3_basis(), family="SO3")
+    return MatrixGroup("SO3", so3_basis(), family="SO3")
 
 
 def SO2() -> MatrixGroup:
@@ -390,7 +389,7 @@ def SO2() -> MatrixGroup:
 
 def _se(k: int) -> MatrixGroup:
     n = k + 1
-    basis = _se_basis(k)
+    basis = se_basis(k)
     fixed = tuple((k, j, sp.S.One if j == k else sp.S.Zero) for j in range(n))
     return MatrixGroup(f"SE{k}", tuple(basis), fixed=fixed, family=f"SE{k}")
 
@@ -466,9 +465,9 @@ class Representation:
         """rho(g) for a group matrix g: the action evaluated once on a generic element, then the
         entries of g substituted (so a user's ``g.inv()`` never meets g's actual, possibly
         Piecewise, entries)."""
-        g = _mat(g, "a group element")
+        g = as_matrix(g, "a group element")
         if self.generic is None:
-            return _mat(self.action(g), "the representation's action")
+            return as_matrix(self.action(g), "the representation's action")
         syms, rho = self.generic
         return rho.xreplace(dict(zip(syms, self.group.free_of(g))))
 
@@ -527,16 +526,16 @@ def representation(group: MatrixGroup, action: Callable[[sp.Matrix], sp.Matrix],
     problems = []
     e = group.identity
     rho = "rho(g) returned by the action"
-    rho_e = _mat(action(e), rho)
+    rho_e = as_matrix(action(e), rho)
     if rho_e.rows != rho_e.cols:
         raise ModelError(what, [f"rho(g) must be square, got shape {rho_e.shape}"])
     dim = rho_e.rows
     if sp.simplify(rho_e - sp.eye(dim)) != sp.zeros(dim, dim):
         problems.append(f"rho(e) = {rho_e.tolist()} is not the identity")
     t = sp.Symbol("t_rep")
-    derived = [_mat(action(e + t * E), rho).diff(t).subs(t, 0).applyfunc(sp.simplify) for E in group.basis]
+    derived = [as_matrix(action(e + t * E), rho).diff(t).subs(t, 0).applyfunc(sp.simplify) for E in group.basis]
     if algebra is not None:
-        algebra = [_mat(A, "representation(algebra=)") for A in algebra]
+        algebra = [as_matrix(A, "representation(algebra=)") for A in algebra]
         if len(algebra) != group.dim:
             problems.append(f"{len(algebra)} algebra matrices given, the algebra has dimension {group.dim}")
         else:
@@ -548,7 +547,7 @@ def representation(group: MatrixGroup, action: Callable[[sp.Matrix], sp.Matrix],
     rng = random.Random(20250117)
     for _ in range(checks if not problems else 0):
         g1, g2 = group.random_element(rng), group.random_element(rng)
-        diff = _mat(action(g1 * g2), rho) - _mat(action(g1), rho) * _mat(action(g2), rho)
+        diff = as_matrix(action(g1 * g2), rho) - as_matrix(action(g1), rho) * as_matrix(action(g2), rho)
         if sp.simplify(diff) != sp.zeros(dim, dim):
             problems.append("rho(g1 g2) != rho(g1) rho(g2) at random group elements: not a representation")
             break
@@ -569,7 +568,7 @@ def _generic_action(group: MatrixGroup, action) -> tuple:
                 return group.inverse(base)
             return super().inv(*args, **kwargs)
 
-    return syms, _mat(action(_Element(base)), "rho(g) returned by the action")
+    return syms, as_matrix(action(_Element(base)), "rho(g) returned by the action")
 
 
 def direct_sum(*reps: Representation) -> Representation:

@@ -1,9 +1,11 @@
-"""From :mod:`sympy.physics.mechanics` to a dmech :class:`~derive.Model`.
+"""From :mod:`sympy.physics.mechanics` to the arguments of a dmech :class:`~derive.Model`.
 
 A user of sympy.physics.mechanics has dynamicsymbols q(t), frames, points, particles and rigid
 bodies, a Lagrangian (``Lagrangian(N, *bodies)``) or a ``LagrangesMethod``, and loads as
-``(Point, Vector)`` forces and ``(ReferenceFrame, Vector)`` torques. :func:`from_mechanics`
-turns these into a ``Model``:
+``(Point, Vector)`` forces and ``(ReferenceFrame, Vector)`` torques. :func:`mechanics_arguments`
+turns these into the keyword arguments of a ``Model`` (:func:`derive.from_mechanics` and
+``Model.from_mechanics``, in derive/_model.py, build the model from them; this module sits below
+``_model`` and does not import it):
 
 * q_i(t) becomes the real symbol ``q_i`` with the same name, q_i'(t) the velocity ``q_i_dot``
   (so displayed equations keep the user's names, e.g. :math:`\\dot{q}_{1}`);
@@ -18,15 +20,16 @@ from typing import Iterable, Sequence
 
 import sympy as sp
 
-from ._errors import no_strings
-from ._model import Model, ModelError, coordinates
+from sympy.physics.mechanics import KanesMethod, LagrangesMethod, dynamicsymbols
+from sympy.physics.vector import Point, ReferenceFrame, Vector
 
-__all__ = ["from_mechanics"]
+from ._errors import ModelError, no_strings
+from ._symbols import velocity_name
+
+__all__ = ["mechanics_arguments"]
 
 
 def _t():
-    from sympy.physics.mechanics import dynamicsymbols
-
     return dynamicsymbols._t
 
 
@@ -34,63 +37,26 @@ def _is_dynamic(x) -> bool:
     return isinstance(x, sp.core.function.AppliedUndef) and x.args == (_t(),)
 
 
-def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = (), frame=None,
-                   holonomic: Sequence = (), nonholonomic: Sequence = (), inputs: Sequence = (),
-                   params: Sequence[sp.Symbol] | None = None, name: str = "model",
-                   allow_degenerate: bool = False) -> Model:
-    """A dmech :class:`Model` from a sympy.physics.mechanics description.
+def mechanics_arguments(lagrangian, q: Sequence | None = None, *, forces: Iterable = (), frame=None,
+                        holonomic: Sequence = (), nonholonomic: Sequence = (), inputs: Sequence = (),
+                        params: Sequence[sp.Symbol] | None = None, name: str = "model",
+                        allow_degenerate: bool = False) -> dict:
+    """The keyword arguments of a :class:`~derive.Model` from a sympy.physics.mechanics description.
 
-    Parameters
-    ----------
-    lagrangian : sympy.Expr or sympy.physics.mechanics.LagrangesMethod
-        L(q(t), q'(t)), e.g. ``Lagrangian(N, P1, P2)``; or a ``LagrangesMethod``, whose
-        Lagrangian, coordinates, loads, inertial frame and constraints are used (arguments given
-        here as well are added to them).
-    q : sequence of dynamicsymbols, optional
-        The generalised coordinates q(t) (taken from a ``LagrangesMethod`` if omitted).
-    forces : iterable of (Point, Vector) or (ReferenceFrame, Vector)
-        Non-conservative loads: forces at points and torques on frames.
-    frame : ReferenceFrame
-        The inertial frame, required with ``forces``.
-    holonomic : sequence of Expr
-        Constraints phi(q(t)) = 0.
-    nonholonomic : sequence of Expr
-        Constraints A(q(t)) q'(t) = 0.
-    inputs : sequence of Symbol or dynamicsymbols
-        Control inputs appearing in the loads (they become plain symbols of the same name).
-    params : sequence of Symbol, optional
-        The parameters in the order you want them; default: every other free symbol, by name.
-    name, allow_degenerate
-        As for :class:`Model`.
+    The parameters are those of :func:`derive.from_mechanics` (documented there, derive/_model.py);
+    ``Model(**mechanics_arguments(...))`` is the model.
 
     Returns
     -------
-    Model
+    dict
+        ``q``, ``v``, ``lagrangian``, ``params``, ``holonomic``, ``nonholonomic``, ``forces``,
+        ``inputs``, ``name``, ``allow_degenerate``.
 
     Raises
     ------
     ModelError
-        Listing every problem (higher derivatives of q, explicit time dependence, a load that is
-        not a (Point | ReferenceFrame, Vector) pair, loads without the inertial frame, ...); also
-        for a first argument that is neither an expression nor a ``LagrangesMethod`` (e.g. a
-        ``KanesMethod``) and for a q that is not a list of dynamicsymbols (e.g. a single one).
-
-    Examples
-    --------
-    >>> import sympy as sp
-    >>> from sympy.physics.mechanics import dynamicsymbols, ReferenceFrame, Point, Particle, Lagrangian
-    >>> theta = dynamicsymbols("theta")
-    >>> m, l, g = sp.symbols("m l g", positive=True)
-    >>> N = ReferenceFrame("N"); A = N.orientnew("A", "Axis", [theta, N.z])
-    >>> O = Point("O"); O.set_vel(N, 0)
-    >>> P = O.locatenew("P", -l * A.y); _ = P.v2pt_theory(O, N, A)
-    >>> bob = Particle("bob", P, m); bob.potential_energy = -m * g * l * sp.cos(theta)
-    >>> model = from_mechanics(Lagrangian(N, bob), [theta], params=[m, l, g], name="pendulum")
-    >>> model.q, model.v, sp.simplify(model.lagrangian - (m*l**2*model.v[0]**2/2 + m*g*l*sp.cos(model.q[0])))
-    ((theta,), (theta_dot,), 0)
+        As :func:`derive.from_mechanics`.
     """
-    from sympy.physics.mechanics import KanesMethod, LagrangesMethod
-
     problems: list[str] = []
     forces = list(forces)
     holonomic, nonholonomic = list(holonomic), list(nonholonomic)
@@ -126,8 +92,12 @@ def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = 
     bad = [x for x in q if not _is_dynamic(x)]
     if bad:
         raise ModelError(what, [f"q must be dynamicsymbols q(t) (e.g. dynamicsymbols('q1 q2')); not: {bad}"])
+    if not q:
+        raise ModelError(what, ["no coordinates given; pass q=[q1, q2, ...] (dynamicsymbols q(t))"])
     t = _t()
-    qs, vs = coordinates([x.func.__name__ for x in q])
+    names = [x.func.__name__ for x in q]   # real symbols, as derive.coordinates makes them
+    qs = tuple(sp.Symbol(n, real=True) for n in names)
+    vs = tuple(sp.Symbol(velocity_name(n), real=True) for n in names)
     qdot = [x.diff(t) for x in q]
     u_dyn = [u for u in inputs if _is_dynamic(u)]
     u_syms = [sp.Symbol(u.func.__name__, real=True) if _is_dynamic(u) else u for u in inputs]
@@ -163,14 +133,12 @@ def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = 
         known = {*qs, *vs, *u_syms}
         free = set().union(*(e.free_symbols for e in [L, *Q, *hol, *nonhol])) - known
         params = sorted(free, key=lambda s: s.name)
-    return Model(qs, vs, lagrangian=L, params=list(params), holonomic=hol, nonholonomic=nonhol,
-                 forces=Q, inputs=u_syms, name=name, allow_degenerate=allow_degenerate)
+    return dict(q=qs, v=vs, lagrangian=L, params=list(params), holonomic=hol, nonholonomic=nonhol,
+                forces=Q, inputs=u_syms, name=name, allow_degenerate=allow_degenerate)
 
 
 def _generalised_forces(loads, frame, qdot, problems) -> list[sp.Expr] | None:
     """Q_j by virtual work from (Point, Vector) forces and (ReferenceFrame, Vector) torques."""
-    from sympy.physics.vector import Point, ReferenceFrame, Vector
-
     if not loads:
         return None
     if frame is None:

@@ -14,24 +14,12 @@ import numpy as np
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
-from ._errors import DmechError, name_problem, no_strings
+from ._errors import ModelError, name_problem, no_strings
+from ._mechanics_bridge import mechanics_arguments
+from ._symbols import velocity_name
 
-__all__ = ["ModelError", "Model", "coordinates", "inputs", "velocity_name"]
-
-
-class ModelError(DmechError, ValueError):
-    """A model (or another symbolic input) is malformed; the message lists every problem."""
-
-    def __init__(self, what: str, problems: Sequence[str]):
-        self.problems = tuple(problems)
-        lines = "\n".join(f"  {i + 1}. {p}" for i, p in enumerate(self.problems))
-        n = len(self.problems)
-        super().__init__(f"{what}: {n} problem{'s' if n != 1 else ''} found\n{lines}")
-
-
-def velocity_name(name: str) -> str:
-    """Name of the velocity symbol matching a coordinate name (``theta`` -> ``theta_dot``)."""
-    return f"{name}_dot"
+__all__ = ["ModelError", "Model", "coordinates", "inputs", "velocity_name", "from_mechanics", "scalar_lagrangian",
+           "narrowing_problem", "velocity_hessian_singular"]
 
 
 def coordinates(names: str | Iterable[str], **assumptions) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
@@ -64,7 +52,7 @@ def coordinates(names: str | Iterable[str], **assumptions) -> tuple[tuple[sp.Sym
     assumptions.setdefault("real", True)
     q = tuple(sp.Symbol(n, **assumptions) for n in names)
     v = tuple(sp.Symbol(velocity_name(n), **assumptions) for n in names)
-    if problem := _narrowing_problem(q, "coordinates", "derive.coordinates"):
+    if problem := narrowing_problem(q, "coordinates", "derive.coordinates"):
         raise ModelError("coordinates()", [problem])
     return q, v
 
@@ -157,13 +145,9 @@ class Model:
             raise TypeError(f"Model name= must be a str, got {type(self.name).__name__}")
         for key in ("q", "v", "params", "holonomic", "nonholonomic", "forces", "inputs"):
             set_(key, _as_tuple(getattr(self, key), key, problems))
-        try:
-            L = sp.sympify(self.lagrangian)
-        except (TypeError, sp.SympifyError):
-            L = None
-        if not isinstance(L, sp.Expr):
-            raise ModelError(f"Model {self.name!r}", [*problems, "lagrangian must be a sympy expression "
-                                                      f"L(q, v; params), got {type(self.lagrangian).__name__}"])
+        L, problem = scalar_lagrangian(self.lagrangian, "L(q, v; params)")
+        if problem:
+            raise ModelError(f"Model {self.name!r}", [*problems, problem])
         set_("lagrangian", L)
         if problem := name_problem(self.name):
             problems.append(problem)
@@ -181,7 +165,7 @@ class Model:
                 problems.append(f"{key} must hold plain sympy Symbols; not symbols: {bad}")
         for key, what, maker in (("q", "coordinates", "derive.coordinates"), ("v", "velocities", None),
                                  ("inputs", "inputs", "derive.inputs")):
-            if problem := _narrowing_problem(getattr(self, key), what, maker):
+            if problem := narrowing_problem(getattr(self, key), what, maker):
                 problems.append(problem)
         tset = _check_time(self.time, problems)
         all_syms = [*q, *v, *self.params, *self.inputs, *tset]
@@ -242,7 +226,7 @@ class Model:
         if q and not lagrangian_unevaluable and not (self.lagrangian.free_symbols & vset):
             problems.append("the Lagrangian does not depend on the velocities v; there is no dynamics to derive")
         elif len(q) == len(v) and not problems:
-            if _velocity_hessian_singular(self.lagrangian, q, v, (*self.params, *tset)):
+            if velocity_hessian_singular(self.lagrangian, q, v, (*self.params, *tset)):
                 if self.allow_degenerate:
                     set_("degenerate", True)
                 else:
@@ -256,9 +240,7 @@ class Model:
     @classmethod
     def from_mechanics(cls, lagrangian, q=None, **kwargs) -> "Model":
         """A model from sympy.physics.mechanics objects; see :func:`derive.from_mechanics`."""
-        from ._mechanics_bridge import from_mechanics
-
-        return from_mechanics(lagrangian, q, **kwargs)
+        return cls(**mechanics_arguments(lagrangian, q, **kwargs))
 
     # -- derived quantities (small sympy work only) ---------------------------------------------
     @property
@@ -278,6 +260,89 @@ class Model:
         return sum((pi * vi for pi, vi in zip(p, self.v)), sp.S.Zero) - self.lagrangian
 
 
+def from_mechanics(lagrangian, q: Sequence | None = None, *, forces: Iterable = (), frame=None,
+                   holonomic: Sequence = (), nonholonomic: Sequence = (), inputs: Sequence = (),
+                   params: Sequence[sp.Symbol] | None = None, name: str = "model",
+                   allow_degenerate: bool = False) -> Model:
+    """A dmech :class:`Model` from a sympy.physics.mechanics description.
+
+    The conversion (coordinates, loads by virtual work, constraints) is in derive/_mechanics_bridge.py;
+    docs/from_sympy_mechanics.md is the guide.
+
+    Parameters
+    ----------
+    lagrangian : sympy.Expr or sympy.physics.mechanics.LagrangesMethod
+        L(q(t), q'(t)), e.g. ``Lagrangian(N, P1, P2)``; or a ``LagrangesMethod``, whose
+        Lagrangian, coordinates, loads, inertial frame and constraints are used (arguments given
+        here as well are added to them).
+    q : sequence of dynamicsymbols, optional
+        The generalised coordinates q(t) (taken from a ``LagrangesMethod`` if omitted).
+    forces : iterable of (Point, Vector) or (ReferenceFrame, Vector)
+        Non-conservative loads: forces at points and torques on frames.
+    frame : ReferenceFrame
+        The inertial frame, required with ``forces``.
+    holonomic : sequence of Expr
+        Constraints phi(q(t)) = 0.
+    nonholonomic : sequence of Expr
+        Constraints A(q(t)) q'(t) = 0.
+    inputs : sequence of Symbol or dynamicsymbols
+        Control inputs appearing in the loads (they become plain symbols of the same name).
+    params : sequence of Symbol, optional
+        The parameters in the order you want them; default: every other free symbol, by name.
+    name, allow_degenerate
+        As for :class:`Model`.
+
+    Returns
+    -------
+    Model
+
+    Raises
+    ------
+    ModelError
+        Listing every problem (higher derivatives of q, explicit time dependence, a load that is
+        not a (Point | ReferenceFrame, Vector) pair, loads without the inertial frame, ...); also
+        for a first argument that is neither an expression nor a ``LagrangesMethod`` (e.g. a
+        ``KanesMethod``) and for a q that is not a list of dynamicsymbols (e.g. a single one).
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> from sympy.physics.mechanics import dynamicsymbols, ReferenceFrame, Point, Particle, Lagrangian
+    >>> theta = dynamicsymbols("theta")
+    >>> m, l, g = sp.symbols("m l g", positive=True)
+    >>> N = ReferenceFrame("N"); A = N.orientnew("A", "Axis", [theta, N.z])
+    >>> O = Point("O"); O.set_vel(N, 0)
+    >>> P = O.locatenew("P", -l * A.y); _ = P.v2pt_theory(O, N, A)
+    >>> bob = Particle("bob", P, m); bob.potential_energy = -m * g * l * sp.cos(theta)
+    >>> model = from_mechanics(Lagrangian(N, bob), [theta], params=[m, l, g], name="pendulum")
+    >>> model.q, model.v, sp.simplify(model.lagrangian - (m*l**2*model.v[0]**2/2 + m*g*l*sp.cos(model.q[0])))
+    ((theta,), (theta_dot,), 0)
+    """
+    return Model(**mechanics_arguments(lagrangian, q, forces=forces, frame=frame, holonomic=holonomic,
+                                       nonholonomic=nonholonomic, inputs=inputs, params=params, name=name,
+                                       allow_degenerate=allow_degenerate))
+
+
+def scalar_lagrangian(value, form: str) -> tuple[sp.Expr | None, str | None]:
+    """(the sympified Lagrangian, None), or (None, the problem) if ``value`` is not one scalar
+    sympy expression: a Matrix (sympify makes it an ImmutableMatrix, which sympy counts as an
+    ``Expr``), a relation, a tuple or anything sympify refuses. ``form`` shows the expected
+    arguments, e.g. ``"L(q, v; params)"``."""
+    try:
+        L = sp.sympify(value)
+    except (TypeError, sp.SympifyError):
+        L = None
+    if isinstance(L, (sp.MatrixBase, sp.MatrixExpr)) or isinstance(value, sp.MatrixBase):
+        shape = getattr(L, "shape", getattr(value, "shape", "?"))
+        hint = ("; for a 1 x 1 Matrix M pass M[0, 0]" if tuple(shape) == (1, 1)
+                else "; a Lagrangian is a number-valued function, e.g. the sum v.T M v / 2 - V(q), not a matrix")
+        return None, (f"the lagrangian must be a scalar sympy expression {form}, got a {shape[0]} x {shape[1]} "
+                      f"Matrix{hint}")
+    if not isinstance(L, sp.Expr):
+        return None, f"the lagrangian must be a scalar sympy expression {form}, got {type(value).__name__}"
+    return L, None
+
+
 def _check_time(time, problems: list[str]) -> set:
     """The time symbol as a set ({} for an autonomous model), recording a problem if malformed."""
     if time is None:
@@ -286,7 +351,7 @@ def _check_time(time, problems: list[str]) -> set:
         problems.append(f"time must be a plain sympy Symbol (e.g. t = sp.Symbol('t', real=True)), "
                         f"got {type(time).__name__} {time!r}")
         return set()
-    if problem := _narrowing_problem([time], "the time", None):   # runs may start at any t0
+    if problem := narrowing_problem([time], "the time", None):   # runs may start at any t0
         problems.append(problem)
     return {time}
 
@@ -322,7 +387,7 @@ def _narrowing_assumptions(s: sp.Symbol) -> dict:
     return {k: val for k, val in declared.items() if _REAL_FACTS.get(k) != val} or dict(s.assumptions0)
 
 
-def _narrowing_problem(syms, what: str, maker: str | None) -> str | None:
+def narrowing_problem(syms, what: str, maker: str | None) -> str | None:
     """The problem for coordinates, velocities or inputs declared positive, integer, ...; or None.
 
     ``maker`` is the dmech function that makes such symbols real (``derive.coordinates``), if any."""
@@ -366,7 +431,7 @@ _SAMPLE_PLAN = ((1, False), (3, False), (0.1, False), (10, False), (1, True), (0
                 (0.1, True), (10, True), (100, False), (30, True))
 
 
-def _velocity_hessian_singular(L: sp.Expr, q, v, params, samples: int = 2) -> bool:
+def velocity_hessian_singular(L: sp.Expr, q, v, params, samples: int = 2) -> bool:
     """Is d2L/dv2 singular for generic (q, v, params)? Exact derivatives at random points.
 
     The terms of L that depend on v are differentiated by second-order Taylor jets along e_i and

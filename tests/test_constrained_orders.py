@@ -1,4 +1,4 @@
-"""Declared order = measured order for every rule x constraint kind (issue 13.1-13.3).
+"""Declared order = measured order for every rule x constraint kind.
 
 Tiny models, short runs, three step sizes; references are DOP853 integrations of the continuous
 equations or closed forms (independent of derive).
@@ -120,7 +120,7 @@ def test_nonholonomic_declared_order_is_measured(case, route, rule, cs, order, s
 
 @pytest.mark.parametrize("variant", ["+", "-"])
 def test_lc_circuit_gauss_against_exact(variant):
-    """The issue's case: gauss2 kept q_C = 1.0 over 200 steps (exact cos(2/sqrt(l C)) ~ -0.654)."""
+    """The reported case: gauss2 kept q_C = 1.0 over 200 steps (exact cos(2/sqrt(l C)) ~ -0.654)."""
     ex = M.lc_circuit()
     l, C = (ex.params[s] for s in ex.model.params)
     for rule, tol in (("gauss2", 1e-8), ("gauss3", 1e-11)):

@@ -199,7 +199,9 @@ def test_lagrangian_linear_in_velocities_is_flagged_degenerate():
 @pytest.mark.parametrize("variant", ["+", "-"])
 def test_lc_circuit_discrete_oscillation_exact(variant):
     """Series LC, midpoint: q_C(t_k) = Q0 cos(w~ t_k), w~ = (2/h) atan(h w/2), w = 1/sqrt(l C) (the
-    midpoint rule's exact discrete harmonic oscillation); energy and KCL exact over 10^5 steps."""
+    midpoint rule's exact discrete harmonic oscillation); KCL exact over 10^5 steps. The energy of
+    the state at t_k (docs/lagrange_dirac.md, "The reported energy") is second order: it oscillates
+    within O(h^2) of E_0 = 1/(2C) and does not drift."""
     ex = M.lc_circuit()
     l, C = (ex.params[s] for s in ex.model.params)
     sim = solvers.compile(derive.lagrange_dirac(ex.model, "midpoint", variant))
@@ -208,13 +210,19 @@ def test_lc_circuit_discrete_oscillation_exact(variant):
     wd = 2 / H * np.arctan(H * w / 2)
     assert np.max(np.abs(tr["q"][:, 1] - np.cos(wd * tr.t))) <= 1e-10
     assert np.max(np.abs(tr["q"][:, 0] - tr["q"][:, 1] + 1.0)) <= 1e-10     # q_L - q_C stays at -1
-    E = tr.invariants["energy"]
-    assert np.ptp(E) <= 1e-10
+    E = np.ravel(tr.invariants["energy"])
+    E0 = 1 / (2 * C)
+    # E_k - H(q_k, p_k) = -(l/2)(w_k - p_k/l)^2, at most h^2 w^2 E0 / 4 (H itself is conserved)
+    assert np.max(np.abs(E - E0)) <= H**2 * w**2 * E0 / 4 * (1 + 1e-6)
+    first, last = E[:10_000], E[-10_000:]                    # bounded, no drift
+    assert abs(np.ptp(first) - np.ptp(last)) <= 1e-3 * np.ptp(first)
+    assert abs(first.mean() - last.mean()) <= 1e-2 * np.ptp(first)
     assert np.max(np.abs(tr.invariants["constraint"])) <= 1e-10
 
 
 def test_lc_two_loops_against_analytic_solution():
-    """Two coupled loops: q_k against the exact normal-mode solution, order 2; energy exact."""
+    """Two coupled loops: q_k against the exact normal-mode solution, order 2; the energy of the
+    state at t_k within O(h^2) of the circuit's energy, its deviation falling at order 2."""
     ex = M.lc_two_loops()
     l1, l2, C1, C2, Cc = (ex.params[s] for s in ex.model.params)
     Mm = np.diag([l1, l2])
@@ -224,15 +232,17 @@ def test_lc_two_loops_against_analytic_solution():
     B = np.array([[1, 0], [1, 0], [0, 1], [0, 1], [1, -1]], float)
     sim = solvers.compile(derive.lagrange_dirac(ex.model, "midpoint", "+"), backend="vm")
     T = 5.0
-    errs = []
+    errs, energy_errs = [], []
+    E_exact = (I0 @ Mm @ I0 + Q0 @ K @ Q0) / 2
     for h in (0.02, 0.01):
         tr = sim.run(q0=B @ Q0, v0=B @ I0, h=h, steps=int(round(T / h)), params=ex.params)
         G = np.block([[np.zeros((2, 2)), np.eye(2)], [-np.linalg.solve(Mm, K), np.zeros((2, 2))]])
         exact = scipy.linalg.expm(G * T) @ np.concatenate([Q0, I0])
         errs.append(np.max(np.abs(tr["q"][-1] - B @ exact[:2])))
-        assert np.ptp(tr.invariants["energy"]) <= 1e-11
+        energy_errs.append(np.max(np.abs(np.ravel(tr.invariants["energy"]) - E_exact)))
         assert np.max(np.abs(tr.invariants["constraint"])) <= 1e-9
     assert 3.6 <= errs[0] / errs[1] <= 4.4, errs
+    assert 3.6 <= energy_errs[0] / energy_errs[1] <= 4.4, energy_errs
 
 
 def lv_reference(ex, y0, T):
@@ -319,7 +329,10 @@ def test_convergence_against_continuous_nonholonomic_equations(case):
 
 
 def test_chaplygin_sled_long_run():
-    """10^5 steps, midpoint Delta^d: constraint to tolerance, energy error bounded, rotation dies out."""
+    """10^5 steps, midpoint Delta^d: constraint to tolerance, energy error bounded, rotation dies out.
+    The energy is that of the state at t_k (docs/lagrange_dirac.md), second order: measured
+    |E - E_0| <= 1.09e-5 (the midpoint-time value reported before moved by 4.3e-6 and was held to
+    1e-5; the new quantity differs from the state's H by O(h^2) itself)."""
     ex = M.chaplygin_sled()
     make, q0, v0 = CASES["chaplygin_sled"]
     sim = solvers.compile(derive.lagrange_dirac(ex.model, "midpoint", "+", "midpoint"), tol=1e-10)
@@ -327,7 +340,7 @@ def test_chaplygin_sled_long_run():
     assert tr.max_residual <= 1e-10
     assert np.max(np.abs(tr.invariants["constraint"])) <= 1e-10 / H
     E = tr.invariants["energy"]
-    assert np.max(np.abs(E - E[0])) <= 1e-5
+    assert np.max(np.abs(E - E[0])) <= 2.5e-5
     omega = np.diff(tr["q"][:, 2]) / H
     assert abs(omega[-1]) <= 1e-6 < abs(omega[0])
 

@@ -90,7 +90,7 @@ def test_free_rigid_body_conservation(rigid_body_run):
     # R_{k+1} = R_k tau_k: measured 0.1-1.4e-12 relative over 10^5 steps for four initial conditions.
     assert np.median(tr.residual) < 1e-15
     assert np.abs(S - S[0]).max() / np.linalg.norm(S[0]) < 3e-12
-    # the invariant is what the issue names: R_k (I - h w^/2 + h^2 w w^T/4)^T J w_k
+    # the conserved spatial momentum: R_k (I - h w^/2 + h^2 w w^T/4)^T J w_k
     w, h = tr["omega"][-1], tr.h
     J = np.diag([ex.params[s] for s in ex.model.params])
     Dinv = np.eye(3) - h * np.array(hat3(sp.Matrix(w)), float) / 2 + h**2 * np.outer(w, w) / 4
@@ -324,7 +324,7 @@ def test_bad_scheme_arguments():
     assert se2.run(g0=np.eye(3), xi0=[0.1, 0.2, 0], h=0.01, steps=2, params=pb.params).steps == 2
 
 
-# -- SE(3) body with coupled rotation-translation under gravity (issues 13.5, 13.8) ----------------
+# -- SE(3) body with coupled rotation-translation under gravity ----------------
 def ep_reference(ex, g0, xi0, T):
     """Continuous Euler–Poincaré with one advected parameter, integrated by DOP853 (rtol 1e-12):
     d/dt dl/dxi = ad_xi^T dl/dxi + dl/da <> a,  a' = -xi . a,  g' = g hat(xi) (dl/dxi free of a)."""
@@ -420,7 +420,7 @@ def test_full_momentum_map_and_casimirs():
     assert np.ptp(inv["spatial_momentum"][:, 2]) <= 1e-12
 
 
-# -- discrete Kelvin–Noether theorem (issue 13.4) ----------------------------------------------------
+# -- discrete Kelvin–Noether theorem ----------------------------------------------------
 def _cayley_outgoing(J, w, h):
     """(dtau^{-1}_{h w})^T J w for the Cayley map on SO(3), typed by hand (DESIGN.md §1.2):
     J w + (h/2) w x J w + (h^2/4) w (w . J w), one row per step."""
@@ -527,7 +527,7 @@ def test_kelvin_noether_maps_are_checked():
         derive.ReducedModel(m.group, m.xi, m.lagrangian, kelvin_noether={"s": ("a1",) * 6}, **kw)
 
 
-# -- higher order by symmetric composition (issue 13.7) --------------------------------------------
+# -- higher order by symmetric composition --------------------------------------------
 @pytest.mark.parametrize("order,hs", [(4, (0.05, 0.025)),
                                       pytest.param(6, (0.025, 0.0125), marks=pytest.mark.slow)])
 def test_triple_jump_orders_on_the_heavy_top(order, hs):

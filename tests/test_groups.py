@@ -189,11 +189,13 @@ def test_exp_is_finite_at_zero_in_generated_code(name):
 
 
 def test_user_map_accepted_and_derived():
-    """A user tau for SO(2) (the rotation matrix) is accepted; its derived dtau^{-1} is 1."""
+    """A user tau for SO(2) (the rotation matrix) is accepted; its derived dtau^{-1} is 1 (at
+    numbers: a user map's dtau^{-1} at symbols is refused, tests/test_derive_group_maps.py)."""
     G = derive.SO2()
     w = sp.Symbol("w", real=True)
     tau = derive.group_map(G, sp.Matrix([[sp.cos(w), -sp.sin(w)], [sp.sin(w), sp.cos(w)]]), [w], name="rot")
-    assert tau.dtau_inv([w]) == sp.Matrix([[1]])
+    for x in (0.3, -1.2, sp.Rational(1, 3)):
+        assert abs(float(tau.dtau_inv([x])[0, 0]) - 1) <= 1e-15
 
 
 def test_bad_user_maps_are_rejected():
@@ -211,7 +213,7 @@ def test_bad_user_maps_are_rejected():
         derive.group_map(G, lambda v: sp.diag(sp.exp(v[0]), sp.exp(-v[0]), 1), name="scaling")
 
 
-# -- group maps that never hang (issue 13.6) --------------------------------------------------------
+# -- group maps that never hang --------------------------------------------------------
 def _norm(v):
     return sp.sqrt(v[0]**2 + v[1]**2 + v[2]**2)
 

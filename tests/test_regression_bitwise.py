@@ -15,6 +15,10 @@ from tests.regression_cases import CASES
 
 RECORDED = np.load(Path(__file__).parent / "data" / "regression_before_restructure.npz")
 LOOSE = {"cart_pole_ocp", "melnikov", "rfde"}
+# Values whose meaning was changed on purpose after the recording, each with the test that checks the
+# new meaning independently: the Dirac schemes' 'energy' is now the energy of the state at t_k (it was
+# taken at the step midpoint; tests/test_derive_dirac_energy.py).
+CHANGED_ON_PURPOSE = {"chaplygin_dirac:sled/inv/energy"}
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.__name__ for c in CASES])
@@ -23,6 +27,8 @@ def test_results_equal_those_recorded_before_the_restructure(case):
     keys = {k.split(":", 1)[1] for k in RECORDED if k.startswith(case.__name__ + ":")}
     assert keys and set(got) == keys
     for k, v in got.items():
+        if f"{case.__name__}:{k}" in CHANGED_ON_PURPOSE:
+            continue
         ref = RECORDED[f"{case.__name__}:{k}"]
         assert v.shape == ref.shape, k
         if case.__name__ in LOOSE:

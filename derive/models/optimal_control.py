@@ -1,10 +1,15 @@
 """Example systems with control inputs, for trajectory optimisation."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import sympy as sp
 
+from dmech.derive._euler_poincare import ReducedModel
+from dmech.derive._groups import SO3
 from dmech.derive._model import Model, coordinates, inputs
 from ._example import Example
+from .lie_groups import underwater_vehicle
 
 __all__ = ["steered_knife_edge", "satellite", "thrusted_underwater_vehicle"]
 
@@ -33,9 +38,6 @@ def satellite() -> Example:
 
     Example values J = (1, 2, 3) (the free rigid body's).
     """
-    from dmech.derive._euler_poincare import ReducedModel
-    from dmech.derive._groups import SO3
-
     G = SO3()
     w = tuple(sp.symbols("omega1:4", real=True))
     J = tuple(sp.symbols("J1:4", positive=True))
@@ -51,10 +53,6 @@ def thrusted_underwater_vehicle() -> Example:
 
     Same Lagrangian, parameters and example values as the uncontrolled model.
     """
-    from dataclasses import replace
-
-    from .lie_groups import underwater_vehicle
-
     base = underwater_vehicle()
     F = inputs("F1 F2 F3")
     tau = inputs("tau1 tau2 tau3")
