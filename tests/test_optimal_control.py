@@ -142,7 +142,7 @@ def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("change, match", [
     (dict(N=0), "positive integer"),
-    (dict(T=-1.0), "positive final time"),
+    (dict(T=-1.0), r"T \(the final time.*must be a positive finite number"),
     (dict(initial={"q": [0, 0, 0]}), "has 3 entries, expected 2"),
     (dict(final={"qq": [0, 0]}), "unknown blocks"),
     (dict(bounds={sp.Symbol("zz"): (0, 1)}), "unknown symbols"),
@@ -156,8 +156,8 @@ def test_compiled_nlp_matches_vm(cart, tmp_path, monkeypatch):
     # numbers only: "0" and True were read as 0.0 and 1.0
     (dict(initial={"q": ["0", 0], "v": [0, 0]}), r"initial condition 'q' must be numbers, got strings"),
     (dict(final={"q": [1, np.pi], "v": [True, 0]}), r"final condition 'v' must be numbers, got booleans"),
-    (dict(T=True), "T must be a positive final time"),
-    (dict(T="2.0"), "T must be a positive final time"),
+    (dict(T=True), r"T \(the final time, or a pair \(T_min, T_max\) for a free final time\) must be a positive"),
+    (dict(T="2.0"), r"T \(the final time, or a pair \(T_min, T_max\) for a free final time\) must be a positive"),
     (dict(bounds={sp.Symbol("u", real=True): ("-1", "1")}), r"must be a pair \(lo, hi\) of numbers"),
     # an unbounded free final time: Ipopt failed at iteration 0 on a NaN guess (reported as infeasible?)
     (dict(T=(1.0, np.inf)), "T_max must be finite"),
@@ -181,7 +181,7 @@ def test_bad_solve_input_gives_clear_error(cart):
     with pytest.raises(ValueError, match="u guess is not finite"):
         ocp.solve(ex.params, u=np.full((10, 1), np.nan))
     sol = ocp.solve(ex.params)
-    with pytest.raises(ValueError, match="N must be a positive integer number of steps, got 20.5"):
+    with pytest.raises(ValueError, match=r"N \(the number of steps\) must be a positive integer, got 20.5"):
         sol.refine(20.5)
 
 

@@ -10,6 +10,7 @@ import sympy as sp
 
 from dmech import derive
 from dmech import solvers
+from dmech.solvers.ocp._problem import WARM_START_OPTIONS
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +64,13 @@ def test_free_final_time_warm_start_from_a_finer_solution_of_itself(cart):
     assert again.iterations <= 3 and again.cost == pytest.approx(warm.cost, rel=1e-12)
     # the warm-start solvers (other Ipopt options) share the cold one's derivative functions:
     # building them again was most of the first warm solve's time
-    cold_solver, *warm_solvers = coarse.nlp._solvers.values()
-    assert len(warm_solvers) == 2      # warm start; warm start with the guess's multipliers
+    nlp = coarse.nlp
+    warm = dict(WARM_START_OPTIONS)
+    resampled = {k: v for k, v in warm.items() if not k.startswith("warm_start")}
+    assert nlp.solver_count == 3       # cold; warm start; warm start with the guess's multipliers
+    cold_solver = nlp.solver()
+    warm_solvers = [nlp.solver(resampled), nlp.solver(warm)]
+    assert nlp.solver_count == 3 and nlp.solver(warm) is warm_solvers[1]   # the ones the solves built
     for fn in ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l"):
         assert all(hash(s.get_function(fn)) == hash(cold_solver.get_function(fn)) for s in warm_solvers), fn
 

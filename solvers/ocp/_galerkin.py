@@ -23,7 +23,6 @@ state-and-unknowns transcription stays).
 from __future__ import annotations
 
 from dataclasses import replace
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -32,6 +31,7 @@ import sympy as sp
 from dmech.derive import DiscreteEquations, Model, ModelError, discrete_lagrangian, euler_lagrange, get_rule
 from dmech.derive._equations import Blocks
 
+from dmech.solvers._cache import BoundedCache
 from dmech.solvers._translate import Translator
 from ._spec import ProblemSpec, StepSymbols
 from ._transcription import PositionDMOC, block_offsets, clock_time
@@ -41,10 +41,12 @@ __all__ = ["GalerkinDMOC", "galerkin_equations", "GALERKIN_RULES"]
 GALERKIN_RULES = ("gauss1", "gauss2", "gauss3")
 
 
-@lru_cache(maxsize=None)
+_RULES: BoundedCache = BoundedCache(len(GALERKIN_RULES))
+
+
 def cached_rule(name: str):
     """The Gauss–Legendre rule (its nodes and weights take sympy seconds to build; Rule is frozen)."""
-    return get_rule(name)
+    return _RULES.get(name, lambda: get_rule(name))
 
 
 def galerkin_equations(model: Model, rule: str = "gauss2") -> tuple[DiscreteEquations, tuple]:

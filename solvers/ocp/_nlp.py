@@ -7,6 +7,7 @@ number of rows per step, so a violation is reported as "dynamics residual, row 0
 """
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from dataclasses import dataclass
@@ -15,12 +16,30 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
+from dmech.solvers._cache import BoundedCache
 from dmech.solvers.native._codegen import build_library
 
 __all__ = ["NLPBuilder", "NLP", "SolveResult"]
 
 #: Flags for the compiled NLP's functions (backend="c"), each its own translation unit.
 NLP_UNIT_FLAGS = ("-O1", "-fira-region=one")
+
+#: Ipopt instances kept per NLP besides the default one (one per set of per-solve options: a warm
+#: start, another log level); the least recently used is rebuilt when needed again.
+SOLVER_VARIANTS = 8
+
+#: Ipopt's own defaults of the options the success rule reads (when neither the problem nor the
+#: solve sets them).
+IPOPT_CONSTR_VIOL_TOL = 1e-4
+IPOPT_BOUND_RELAX_FACTOR = 1e-8
+
+#: Ipopt's return statuses by the level they reach: "optimal" (the convergence tests at ``tol``,
+#: ``constr_viol_tol``, ...) and "acceptable" (the looser ``acceptable_*`` tests).
+LEVELS = {"Solve_Succeeded": "optimal", "Solved_To_Acceptable_Level": "acceptable"}
+
+#: Largest equality-constraint Jacobian (rows x free variables) whose rank a failed solve checks
+#: (a dense SVD: about a second at this size).
+DEPENDENCE_CHECK_SIZE = 2_000_000
 
 
 class NLPBuilder:
@@ -154,10 +173,31 @@ class SolveResult:
     solve_time: float
     max_violation: float
     where: str          # the constraint (or "simple bounds") with the largest violation
+    #: largest violation of the constraints as Ipopt solves them (rows scaled as handed to it,
+    #: bounds relaxed by its ``bound_relax_factor``), the measure ``constr_viol_tol`` bounds
+    ipopt_violation: float = 0.0
+    #: ``constr_viol_tol`` of the solve: what success promises of ``ipopt_violation``
+    tolerance: float = IPOPT_CONSTR_VIOL_TOL
+
+    @property
+    def level(self) -> str:
+        """'optimal' (Ipopt's convergence tests met), 'acceptable' (only its ``acceptable_*`` tests)
+        or 'failed'."""
+        if not self.stats.get("success", False):
+            return "failed"
+        return LEVELS.get(self.status, "acceptable")
+
+    @property
+    def feasible(self) -> bool:
+        """The constraints hold to ``constr_viol_tol`` as Ipopt measures them."""
+        return self.ipopt_violation <= self.tolerance
 
     @property
     def success(self) -> bool:
-        return bool(self.stats.get("success", False))
+        """Optimal, or acceptable with the constraints within ``constr_viol_tol`` (an acceptable
+        stop can be far from feasible: Ipopt's ``acceptable_constr_viol_tol`` defaults to 1e-2)."""
+        level = self.level
+        return level == "optimal" or (level == "acceptable" and self.feasible)
 
     @property
     def status(self) -> str:
@@ -187,12 +227,14 @@ class NLP:
             f, g_scaled = ca.cse(f), ca.cse(g_scaled)
         self._nlp = {"x": w, "p": p, "f": f, "g": g_scaled}
         self.library = None
-        self._solvers: dict[tuple, ca.Function] = {}
+        self._base: ca.Function | None = None
+        # Ipopt instances for other per-solve options, keyed by those options (their values' repr)
+        self._variants: BoundedCache[ca.Function] = BoundedCache(SOLVER_VARIANTS)
         # one Ipopt call at a time per NLP: CasADi's nlpsol instance is not re-entrant (two threads
         # solving one problem crashed the interpreter); one problem per thread runs in parallel
         self._lock = threading.Lock()
         if codegen:
-            base = self._solver({})
+            base = self._build_solver({})
             fs = [ca.Function("nlp", [w, p], [f, g_scaled], ["x", "p"], ["f", "g"])]
             fs += [base.get_function(n) for n in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")]
             # one unit per function, compiled in parallel at -O1 -fira-region=one: the NLP's functions
@@ -200,30 +242,40 @@ class NLP:
             self.library = build_library(fs, name, unit_flags={f.name(): NLP_UNIT_FLAGS for f in fs},
                                          manifest=dict(manifest) | {
                                              "variables": self.n_variables, "constraints": self.n_constraints})
-            self._solvers = {}
-        self._solver({})   # build the default solver now (build time is reported separately)
+        self._base = self._build_solver({})   # the default solver now (build time is reported separately)
 
-    def _solver(self, extra: Mapping) -> ca.Function:
+    def solver(self, options: Mapping | None = None) -> ca.Function:
+        """The Ipopt instance (a CasADi ``nlpsol``) for these per-solve Ipopt ``options`` on top of
+        the NLP's own: the default one for none, else built on first use (sharing the default
+        one's derivative functions) and kept, at most :data:`SOLVER_VARIANTS` of them."""
+        extra = dict(options or {})
+        if not extra:
+            return self._base
         key = tuple(sorted((k, repr(v)) for k, v in extra.items()))
-        if key not in self._solvers:
-            # record_time: CasADi's own wall and CPU timers of the call (stats t_wall_total,
-            # t_proc_total), the measure the benchmarks compare with other nlpsol users
-            opts = {"ipopt." + k: v for k, v in (self.ipopt_options | dict(extra)).items()} | {
-                "print_time": False, "record_time": True,
-                # no multipliers of the parameters: their function (reverse AD of the whole
-                # Lagrangian) was a fifth of a solver's build and is never used
-                "calc_lam_p": False, "no_nlp_grad": True}
-            if self.library is not None:
-                source = str(self.library.path)
-            else:
-                source = self._nlp
-                if self._solvers:   # a solver exists: its derivatives serve this one (AD is most of a build)
-                    first = next(iter(self._solvers.values()))
-                    for option, fn in (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l")):
-                        if first.has_function(fn):
-                            opts[option] = first.get_function(fn)
-            self._solvers[key] = ca.nlpsol(f"{self.name}_solver", "ipopt", source, opts)
-        return self._solvers[key]
+        return self._variants.get(key, lambda: self._build_solver(extra))
+
+    @property
+    def solver_count(self) -> int:
+        """Ipopt instances currently kept (the default one and the per-options ones)."""
+        return 1 + len(self._variants)
+
+    def _build_solver(self, extra: Mapping) -> ca.Function:
+        # record_time: CasADi's own wall and CPU timers of the call (stats t_wall_total,
+        # t_proc_total), the measure the benchmarks compare with other nlpsol users
+        opts = {"ipopt." + k: v for k, v in (self.ipopt_options | dict(extra)).items()} | {
+            "print_time": False, "record_time": True,
+            # no multipliers of the parameters: their function (reverse AD of the whole
+            # Lagrangian) was a fifth of a solver's build and is never used
+            "calc_lam_p": False, "no_nlp_grad": True}
+        if self.library is not None:
+            source = str(self.library.path)
+        else:
+            source = self._nlp
+            if self._base is not None:   # its derivatives serve this one (AD is most of a build)
+                for option, fn in (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l")):
+                    if self._base.has_function(fn):
+                        opts[option] = self._base.get_function(fn)
+        return ca.nlpsol(f"{self.name}_solver", "ipopt", source, opts)
 
     def solve(self, w0, lbx, ubx, p, *, options: Mapping | None = None,
               lam_g0: np.ndarray | None = None, lam_x0: np.ndarray | None = None) -> SolveResult:
@@ -234,16 +286,40 @@ class NLP:
         if lam_x0 is not None:
             args["lam_x0"] = lam_x0
         with self._lock:
-            solver = self._solver(dict(options or {}))
+            solver = self.solver(options)
             t0 = time.perf_counter()
             res = solver(**args)
             solve_time = time.perf_counter() - t0
             stats = dict(solver.stats())
         w = np.asarray(res["x"]).reshape(-1)
         vmax, where = self.violation(w, p, lbx, ubx)
-        return SolveResult(w=w, cost=float(res["f"]), lam_g=np.asarray(res["lam_g"]).reshape(-1),
-                           lam_x=np.asarray(res["lam_x"]).reshape(-1), stats=stats, solve_time=solve_time,
-                           max_violation=vmax, where=where)
+        effective = self.ipopt_options | dict(options or {})
+        tol = float(effective.get("constr_viol_tol", IPOPT_CONSTR_VIOL_TOL))
+        out = SolveResult(w=w, cost=float(res["f"]), lam_g=np.asarray(res["lam_g"]).reshape(-1),
+                          lam_x=np.asarray(res["lam_x"]).reshape(-1), stats=stats, solve_time=solve_time,
+                          max_violation=vmax, where=where, tolerance=tol)
+        if out.level == "acceptable":   # an optimal stop has met constr_viol_tol by Ipopt's own test
+            out.ipopt_violation = self.ipopt_violation(
+                w, p, lbx, ubx, tol, float(effective.get("bound_relax_factor", IPOPT_BOUND_RELAX_FACTOR)))
+        return out
+
+    @functools.cached_property
+    def _g_solved(self) -> ca.Function:
+        """The constraints as handed to Ipopt (rows scaled by the transcription)."""
+        return ca.Function("g_solved", [self.w, self.p], [self._nlp["g"]])
+
+    def ipopt_violation(self, w, p, lbx, ubx, constr_viol_tol: float, bound_relax_factor: float) -> float:
+        """Largest violation at ``w`` of the constraints as Ipopt solves them: the scaled rows, and
+        inequality bounds relaxed as Ipopt relaxes them (by ``bound_relax_factor`` max(1, |b|), at
+        most ``constr_viol_tol``; equalities and fixed variables are not relaxed)."""
+        def excess(value, lo, hi):
+            relax = np.where(lo < hi, np.minimum(bound_relax_factor * np.maximum(1.0, np.abs(
+                np.where(np.isfinite(lo), lo, 0.0))), constr_viol_tol), 0.0)
+            relax_hi = np.where(lo < hi, np.minimum(bound_relax_factor * np.maximum(1.0, np.abs(
+                np.where(np.isfinite(hi), hi, 0.0))), constr_viol_tol), 0.0)
+            return np.maximum(lo - relax - value, value - hi - relax_hi).max(initial=0.0)
+        gval = np.asarray(self._g_solved(w, p)).reshape(-1)
+        return float(max(excess(gval, self.lbg, self.ubg), excess(w, lbx, ubx), 0.0))
 
     def violation(self, w, p, lbx, ubx) -> tuple[float, str]:
         """Largest violation of any constraint or bound at ``w`` and where it is."""
@@ -255,6 +331,42 @@ class NLP:
         if viol_g.size and vg >= vx:
             where = self.label_of(int(np.argmax(viol_g)))
         return max(vg, vx, 0.0), where
+
+    @functools.cached_property
+    def _jac_solved(self) -> ca.Function:
+        g = self._nlp["g"]
+        return ca.Function("jac_g_solved", [self.w, self.p], [ca.jacobian(g, self.w)])
+
+    def dependent_rows(self, w, p, lbx, ubx, rows, *, max_size: int = DEPENDENCE_CHECK_SIZE) -> list[int]:
+        """Which of the equality constraints ``rows`` are linearly dependent on the other equality
+        constraints at ``w`` (the Jacobian of the rows Ipopt solves, in the variables not fixed by
+        ``lbx == ubx``, is rank deficient and its left null space has weight on them); [] when the
+        Jacobian has full row rank, or has more than ``max_size`` entries (not checked)."""
+        eq = np.flatnonzero(self.lbg == self.ubg)
+        free = np.flatnonzero(lbx < ubx)
+        if not eq.size or eq.size * free.size > max_size:
+            return []
+        J = np.asarray(ca.DM(self._jac_solved(w, p)).full())[np.ix_(eq, free)]
+        if not np.isfinite(J).all():
+            return []
+        U, S, _ = np.linalg.svd(J, full_matrices=True)
+        tol = max(J.shape) * np.finfo(float).eps * (S[0] if S.size else 0.0)
+        rank = int(np.count_nonzero(S > max(tol, 1e-10 * (S[0] if S.size else 0.0))))
+        if rank == eq.size:
+            return []
+        null = U[:, rank:]                         # y with y^T J = 0: the dependent combinations
+        weight = np.abs(null).max(axis=1)
+        involved = set(eq[weight > 1e-8].tolist())
+        return [int(i) for i in rows if int(i) in involved]
+
+    def rows_labelled(self, prefix: str) -> np.ndarray:
+        """Indices (in g) of the rows of the blocks whose label starts with ``prefix``."""
+        out, start = [], 0
+        for label, n, _ in self.labels:
+            if label.startswith(prefix):
+                out.append(np.arange(start, start + n))
+            start += n
+        return np.concatenate(out) if out else np.zeros(0, dtype=int)
 
     def label_of(self, i: int) -> str:
         start = 0

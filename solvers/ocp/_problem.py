@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import time
+import warnings
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -18,35 +19,43 @@ import numpy as np
 
 from dmech.derive import DiscreteEquations, Model
 
+from dmech.solvers._cache import BoundedCache
+from dmech.solvers._checks import positive_int, positive_real, read_only
 from dmech.solvers._functions import StepFunctions, build_functions
 from dmech.solvers._params import ParamBinder, real_array
+from dmech.solvers._progress import AccuracyWarning
 from dmech.solvers._simulate import Simulator, SolverError, Trajectory
+from dmech.solvers._simulate import compile as compile_simulator
 from ._galerkin import GalerkinDMOC
 from ._nlp import NLP, NLPBuilder
 from ._result import OptimalControlSolution, OptimizationError, Refinement
 from ._guess import interpolated_guess, resampled_guess, trajectory_guess
 from ._spec import ProblemSpec, boundary, waist_structure
-from ._transcription import PositionDMOC, StateUnknowns, Transcription, block_offsets
+from ._transcription import PositionDMOC, StateUnknowns, Transcription, block_offsets, final_rows
 
 __all__ = ["TrajectoryProblem", "DEFAULT_IPOPT_OPTIONS", "WARM_START_OPTIONS", "TRANSCRIPTIONS"]
 
 #: Ipopt options used unless overridden: tight enough that the dynamics residuals at the optimum
-#: are ~1e-10 (tests require <= 1e-8), quiet output.
-DEFAULT_IPOPT_OPTIONS: dict[str, object] = {
+#: are ~1e-10 (tests require <= 1e-8), quiet output. Read-only: pass ``ipopt_options=`` to a
+#: problem (it copies them) instead of editing the default.
+DEFAULT_IPOPT_OPTIONS: Mapping[str, object] = read_only({
     "tol": 1e-10, "constr_viol_tol": 1e-10, "max_iter": 3000, "print_level": 0, "sb": "yes",
-}
+})
 
 #: Ipopt options of a warm start (a guess that is already close to an optimum): a small barrier
 #: parameter, so Ipopt does not first push the iterate away from the bounds it touches, and, when
 #: the multipliers of the same NLP are known, the warm-start initial point with tight pushes.
-WARM_START_OPTIONS: dict[str, object] = {
+WARM_START_OPTIONS: Mapping[str, object] = read_only({
     "mu_init": 1e-6, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
     "warm_start_bound_frac": 1e-9, "warm_start_slack_bound_push": 1e-9, "warm_start_slack_bound_frac": 1e-9,
     "warm_start_mult_bound_push": 1e-9,
-}
+})
 
 #: Transcriptions by name (``transcription=`` also takes a :class:`Transcription` instance).
-TRANSCRIPTIONS: dict[str, type[Transcription]] = {"dmoc": PositionDMOC, "generic": StateUnknowns}
+TRANSCRIPTIONS: Mapping[str, type[Transcription]] = read_only({"dmoc": PositionDMOC, "generic": StateUnknowns})
+
+#: Simulators of 'simulate' guesses kept per problem (one per Newton tolerance asked for).
+GUESS_SIMULATORS = 4
 
 
 class TrajectoryProblem:
@@ -332,15 +341,15 @@ class TrajectoryProblem:
                 and list(sol.trajectory.states) == list(self.eqs.state.names)
                 and list(sol.trajectory.unknowns) == list(self.eqs.unknowns.names))
 
+    @functools.cached_property
+    def _simulators(self) -> BoundedCache[Simulator]:
+        return BoundedCache(GUESS_SIMULATORS)
+
     def _simulator(self, tol) -> Simulator:
         """The simulator of a 'simulate' guess: ``solvers.compile`` with the backend a user's
         ``run`` gets (C when a compiler is found, else the VM), cached per tolerance."""
-        from dmech.solvers._simulate import compile as compile_sim
-        tol = 1e-12 if tol is None else float(tol)
-        cache = self.__dict__.setdefault("_simulators", {})
-        if tol not in cache:
-            cache[tol] = compile_sim(self.eqs, backend="auto", tol=tol)
-        return cache[tol]
+        tol = 1e-12 if tol is None else positive_real(tol, "guess_tol")
+        return self._simulators.get(tol, lambda: compile_simulator(self.eqs, backend="auto", tol=tol))
 
     def _inputs_guess(self, u) -> np.ndarray:
         nu, N = len(self.spec.symbols.inputs), self.N
@@ -438,8 +447,27 @@ class TrajectoryProblem:
             attempts.append(("cold start", res))
         sol = self._solution(res, nlp_p, p)
         sol.stats["attempts"] = [(what, r.status, r.iterations) for what, r in attempts]
+        tried = "; ".join(f"{what}: {r.status} after {r.iterations} iterations" for what, r in attempts)
+        if res.level == "acceptable" and not res.success:
+            raise OptimizationError(
+                f"{self.name}: Ipopt stopped at its acceptable level ({sol.status!r} after {sol.iterations} "
+                f"iterations) with the constraints violated by {res.ipopt_violation:.3e} as Ipopt solves them "
+                f"(largest violation {res.max_violation:.3e}, in {res.where}), above constr_viol_tol = "
+                f"{res.tolerance:.1e}: not a solution. Ipopt options in effect: {self._acceptance_options()}. "
+                f"Tried: {tried}. Tighten or drop the acceptable_* options, or loosen constr_viol_tol if that "
+                "violation is good enough; see 'Success and the acceptable level' in docs/optimal_control.md.",
+                status=sol.status, max_violation=res.max_violation, solution=sol)
         if not res.success:
-            tried = "; ".join(f"{what}: {r.status} after {r.iterations} iterations" for what, r in attempts)
+            dependent = self._dependent_boundary_conditions(w0, res.w, lbx, ubx, nlp_p)
+            if dependent:
+                raise OptimizationError(
+                    f"{self.name}: Ipopt failed with status {sol.status!r} after {sol.iterations} iterations; "
+                    f"the boundary conditions are linearly dependent (with the dynamics, the Jacobian of the "
+                    f"equality constraints is rank deficient at the guess): {', '.join(dependent)}. One of them "
+                    "follows from the others and the dynamics (e.g. a coordinate no input moves, given at both "
+                    "ends): leave it free (NaN, or leave the block out) in initial= or final=. Tried: "
+                    f"{tried}; see 'When Ipopt does not converge' in docs/optimal_control.md.",
+                    status=sol.status, max_violation=res.max_violation, solution=sol)
             raise OptimizationError(
                 f"{self.name}: Ipopt failed with status {sol.status!r} after {sol.iterations} iterations; "
                 f"largest constraint violation {res.max_violation:.3e} (in {res.where}). Tried: {tried}. "
@@ -448,7 +476,47 @@ class TrajectoryProblem:
                 "iterations (ipopt_options={'max_iter': ...}); see 'When Ipopt does not converge' in "
                 "docs/optimal_control.md.",
                 status=sol.status, max_violation=res.max_violation, solution=sol)
+        if res.level == "acceptable":
+            warnings.warn(
+                f"{self.name}: Ipopt stopped at its acceptable level ({sol.status!r} after {sol.iterations} "
+                f"iterations): the constraints hold to constr_viol_tol = {res.tolerance:.1e} (violation "
+                f"{res.ipopt_violation:.1e} as Ipopt solves them), optimality only to the acceptable_* "
+                f"tolerances ({self._acceptance_options()}); solution.level is 'acceptable'",
+                AccuracyWarning, stacklevel=2)
         return sol
+
+    def _dependent_boundary_conditions(self, w0, w, lbx, ubx, nlp_p) -> list[str]:
+        """The boundary-condition rows that are linearly dependent on the other equality
+        constraints both at the guess ``w0`` and at Ipopt's point ``w``, named by state symbol."""
+        nlp = self.nlp
+        rows = np.concatenate([nlp.rows_labelled("initial condition"), nlp.rows_labelled("final condition")])
+        if not rows.size:
+            return []
+        both = set(nlp.dependent_rows(w0, nlp_p, lbx, ubx, rows)) & set(nlp.dependent_rows(w, nlp_p, lbx, ubx, rows))
+        return [self._boundary_row_name(nlp.label_of(i)) for i in sorted(both)]
+
+    def _boundary_row_name(self, label: str) -> str:
+        """'final condition, entry 1' as 'final condition on y' (the state symbol of the row)."""
+        head, _, entry = label.partition(", entry ")
+        if not entry.isdigit():
+            return label
+        j, e = int(entry), self.eqs
+        state = e.state.flat()
+        if head == "final condition":
+            rows = final_rows(e)
+            symbols = [state[r] for r in rows]
+        elif head == "initial condition (carried blocks)":
+            symbols = [s for b in waist_structure(e).carried for s in e.state[b]]
+        elif head == "initial condition":
+            symbols = list(state)
+        else:
+            return label
+        return f"{head} on {symbols[j]}" if j < len(symbols) else label
+
+    def _acceptance_options(self) -> str:
+        """The Ipopt options that decide an acceptable stop, as in effect for this problem."""
+        keys = ["tol", "constr_viol_tol"] + sorted(k for k in self.ipopt_options if k.startswith("acceptable"))
+        return ", ".join(f"{k}={self.ipopt_options[k]!r}" for k in keys if k in self.ipopt_options)
 
     def solve_refined(self, params: Mapping | None, Ns: Sequence[int], *, guess="interpolate", u=None,
                       **solve_kw) -> "Refinement":
@@ -457,19 +525,34 @@ class TrajectoryProblem:
         order, an error estimate for the user (see :class:`Refinement`).
 
         This problem's own settings are used at every N; ``guess`` and ``u`` seed the first solve.
+        If a level after the first fails, the refinement stops there and returns the levels it
+        solved, with the failed N and its :class:`OptimizationError` in ``Refinement.failed`` and an
+        ``AccuracyWarning`` (see docs/optimal_control.md); a failure of the first level raises.
         """
-        Ns = [int(n) for n in Ns]
-        if len(Ns) < 2 or any(n < 1 for n in Ns):
+        Ns = [positive_int(n, f"Ns[{i}]") for i, n in enumerate(Ns)]
+        if len(Ns) < 2:
             raise ValueError(f"Ns must hold at least two positive step counts, got {Ns}")
         ratios = np.array(Ns[1:]) / np.array(Ns[:-1])
         if np.any(ratios <= 1) or not np.allclose(ratios, ratios[0], rtol=1e-12):
             raise ValueError(f"Ns must grow geometrically (e.g. doubling), got {Ns}")
-        sols = []
+        sols, failed = [], None
         for i, N in enumerate(Ns):
             prob = self if N == self.N else self.with_N(N)
-            sol = prob.solve(params, guess=guess if i == 0 else sols[-1], u=u if i == 0 else None, **solve_kw)
+            try:
+                sol = prob.solve(params, guess=guess if i == 0 else sols[-1], u=u if i == 0 else None, **solve_kw)
+            except OptimizationError as err:
+                if not sols:
+                    raise
+                failed = (N, err)
+                break
             sols.append(sol)
-        return Refinement(Ns, sols, self._method.cost_order(self.eqs))
+        rep = Refinement(Ns[:len(sols)], sols, self._method.cost_order(self.eqs), ratio=float(ratios[0]),
+                         requested=Ns, failed=failed)
+        if failed is not None:
+            warnings.warn(f"{self.name}: solve_refined stopped at N = {failed[0]} (not solved: {failed[1].status}, "
+                          f"largest violation {failed[1].max_violation:.2e}); the result holds the levels "
+                          f"N = {rep.Ns} and the failure in Refinement.failed", AccuracyWarning, stacklevel=2)
+        return rep
 
     def with_N(self, N: int) -> "TrajectoryProblem":
         """The same problem with N steps."""
@@ -523,7 +606,7 @@ class TrajectoryProblem:
         if hasattr(self._method, "node_values"):
             nodes = self._method.node_values(self.spec, X, Z, U, h)
         return OptimalControlSolution(
-            nodes=nodes, trajectory=traj, cost=res.cost, status=res.status, success=res.success,
+            nodes=nodes, trajectory=traj, cost=res.cost, status=res.status, success=res.success, level=res.level,
             iterations=res.iterations, solve_time=res.solve_time, build_time=self.build_time,
             max_violation=res.max_violation, T=h * N, transcription=self.transcription, stats=res.stats,
             w=res.w, multipliers={"lam_g": res.lam_g, "lam_x": res.lam_x},
@@ -543,8 +626,6 @@ def _rebuild(cls, system, args):
 def _codegen_from_backend(backend: str | None, codegen: bool | None) -> bool:
     """``backend='c'|'vm'`` as everywhere in dmech; ``codegen=`` is its deprecated spelling."""
     if codegen is not None:
-        import warnings
-
         warnings.warn("TrajectoryProblem(codegen=...) is deprecated; use backend='c' (codegen=True) or "
                       "backend='vm' (codegen=False), as for solvers.compile", DeprecationWarning, stacklevel=3)
         if backend is not None and backend != ("c" if codegen else "vm"):

@@ -20,6 +20,7 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from dmech.solvers._checks import positive_int, positive_real, step_count
 from ._result import OptimizationError
 
 __all__ = ["collocation_reference", "CollocationReference", "collocation_matrices"]
@@ -39,8 +40,7 @@ def collocation_matrices(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     B : (degree + 1,) array
         Quadrature weights ``int_0^1 l_j`` (``B[0] = 0``).
     """
-    if not isinstance(degree, (int, np.integer)) or degree < 1:
-        raise ValueError(f"degree must be a positive integer, got {degree!r}")
+    degree = positive_int(degree, "degree")
     tau = np.append(0.0, ca.collocation_points(int(degree), "legendre"))
     C = np.zeros((degree + 1, degree + 1))
     D = np.zeros(degree + 1)
@@ -166,13 +166,10 @@ def collocation_reference(ode: Callable, *, N: int, T: float, initial: Sequence[
         raise TypeError(f"ode must be a callable ode(x, u) -> dx/dt, got {type(ode).__name__}")
     if running_cost is not None and not callable(running_cost):
         raise TypeError(f"running_cost must be a callable l(x, u) -> scalar, got {type(running_cost).__name__}")
-    if not isinstance(N, (int, np.integer)) or N < 1:
-        raise ValueError(f"N must be a positive integer, got {N!r}")
-    if not isinstance(n_u, (int, np.integer)) or n_u < 0:
+    N = step_count(N, "N")
+    if isinstance(n_u, bool) or not isinstance(n_u, (int, np.integer)) or n_u < 0:
         raise ValueError(f"n_u must be a non-negative integer, got {n_u!r}")
-    T = float(T)
-    if not np.isfinite(T) or T <= 0:
-        raise ValueError(f"T must be a positive final time, got {T!r}")
+    T = positive_real(T, "T")
     x0 = np.asarray(initial, dtype=float).reshape(-1)
     nx = x0.size
     xN = _vector(final, nx, "final")

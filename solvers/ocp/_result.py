@@ -36,6 +36,13 @@ class OptimalControlSolution:
     status : str
         Ipopt's return status (e.g. ``'Solve_Succeeded'``).
     success : bool
+        True when Ipopt reached its optimal level, or its acceptable level with the constraints
+        within ``constr_viol_tol`` (see 'Success and the acceptable level' in
+        docs/optimal_control.md).
+    level : str
+        Which of Ipopt's convergence levels was reached: ``'optimal'`` (its tests at ``tol``,
+        ``constr_viol_tol``, ...), ``'acceptable'`` (only its ``acceptable_*`` tests; a success
+        comes with an ``AccuracyWarning``) or ``'failed'``.
     iterations : int
     solve_time : float
         Wall time of the Ipopt call [s].
@@ -74,6 +81,7 @@ class OptimalControlSolution:
     multipliers: dict = field(default_factory=dict, repr=False)
     nodes: dict = field(default_factory=dict, repr=False)
     recipe: tuple | None = field(default=None, repr=False, compare=False)
+    level: str = "optimal"
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.trajectory[name]
@@ -120,29 +128,41 @@ class Refinement:
     Attributes
     ----------
     Ns : list of int
+        The levels solved (the first of ``requested``, up to the one before ``failed``).
     solutions : list of OptimalControlSolution
     costs : ndarray
     orders : ndarray
-        Observed orders (len(Ns) - 2 of them; empty with two solves).
+        Observed orders (len(Ns) - 2 of them; empty with two solves or fewer).
     expected : int or None
         The order of the transcription's cost.
     error_estimate : float
         Estimated |J_finest - J*| (NaN without an observed order).
     warnings : list of str
+    requested : list of int
+        The levels asked for.
+    failed : (int, OptimizationError) or None
+        The level at which the refinement stopped and its error (``error.solution`` is Ipopt's
+        point there); None when every level was solved.
     """
 
-    def __init__(self, Ns, solutions, expected):
+    def __init__(self, Ns, solutions, expected, *, ratio: float | None = None, requested=None, failed=None):
         self.Ns = list(Ns)
         self.solutions = list(solutions)
         self.expected = expected
+        self.requested = list(self.Ns if requested is None else requested)
+        self.failed = failed
         self.costs = np.array([s.cost for s in solutions])
-        r = self.Ns[1] / self.Ns[0]
+        r = self.Ns[1] / self.Ns[0] if ratio is None else ratio
         d = np.abs(np.diff(self.costs))
         with np.errstate(divide="ignore", invalid="ignore"):
             self.orders = np.log(d[:-1] / d[1:]) / np.log(r) if d.size >= 2 else np.zeros(0)
         p = self.orders[-1] if self.orders.size else (expected or np.nan)
-        self.error_estimate = float(d[-1] / (r ** p - 1)) if np.isfinite(p) and p > 0 else float("nan")
+        self.error_estimate = float(d[-1] / (r ** p - 1)) if d.size and np.isfinite(p) and p > 0 else float("nan")
         self.warnings = []
+        if failed is not None:
+            self.warnings.append(f"stopped at N = {failed[0]}: {failed[1].status} (largest violation "
+                                 f"{failed[1].max_violation:.2e}); levels {self.requested[len(self.Ns) + 1:]} not "
+                                 "attempted")
         signs = np.sign(np.diff(self.costs))
         if d.size >= 2 and np.any(signs != signs[-1]):
             self.warnings.append("the cost does not change monotonically with N: the solutions are not in the "

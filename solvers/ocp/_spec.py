@@ -9,7 +9,6 @@ quadrature nodes), so the spec checks against what the chosen transcription can 
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -20,6 +19,8 @@ from dmech.derive import DiscreteEquations
 from dmech.derive._errors import no_strings
 from dmech.derive._time import CLOCK_BLOCK, TIME_BLOCK
 
+from dmech.solvers._cache import BoundedCache
+from dmech.solvers._checks import positive_real, step_count
 from dmech.solvers._params import real_array
 
 __all__ = ["ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "bounds_pair"]
@@ -36,22 +37,17 @@ class WaistStructure:
     clock: str | None = None         # the clock (t_0, k) of non-autonomous equations: known at every node
 
 
-_STRUCTURES: dict[int, tuple[weakref.ref, WaistStructure]] = {}
+#: Structures of the equations seen last, keyed by the blocks they are read from (content, not
+#: identity: equal equations share an entry, and a collected object's id cannot alias another's).
+_STRUCTURES: BoundedCache[WaistStructure] = BoundedCache(32)
 
 
 def waist_structure(eqs: DiscreteEquations) -> WaistStructure:
-    """The :class:`WaistStructure` of ``eqs``, computed once per equations object: it walks the
-    updates' free symbols (sympy, milliseconds), and the guesses of every solve ask for it."""
-    hit = _STRUCTURES.get(id(eqs))
-    if hit is not None and hit[0]() is eqs:
-        return hit[1]
-    st = _waist_structure(eqs)
-    try:   # forgotten with the equations (the callback drops the entry when eqs is collected)
-        ref = weakref.ref(eqs, lambda _, key=id(eqs): _STRUCTURES.pop(key, None))
-    except TypeError:
-        return st
-    _STRUCTURES[id(eqs)] = (ref, st)
-    return st
+    """The :class:`WaistStructure` of ``eqs``, computed once per content of its state, unknowns and
+    updates: it walks the updates' free symbols (sympy, milliseconds), and the guesses of every
+    solve ask for it."""
+    key = (eqs.state, eqs.unknowns, eqs.update, eqs.time is not None)
+    return _STRUCTURES.get(key, lambda: _waist_structure(eqs))
 
 
 def _waist_structure(eqs: DiscreteEquations) -> WaistStructure:
@@ -129,8 +125,14 @@ def bounds_pair(key, val) -> tuple[float, float]:
         hi = math.inf if hi is None else float(hi)
     except (TypeError, ValueError):
         raise ValueError(f"bounds[{key}] must be a pair (lo, hi) of numbers or None, got {val!r}") from None
-    if math.isnan(lo) or math.isnan(hi) or lo > hi:
-        raise ValueError(f"bounds[{key}] = ({lo}, {hi}) is empty or NaN; need lo <= hi")
+    if math.isnan(lo) or math.isnan(hi):
+        raise ValueError(f"bounds[{key}] = ({lo}, {hi}) has a NaN; give numbers, or None for no bound")
+    if lo > hi:
+        raise ValueError(f"bounds[{key}] = ({lo}, {hi}) is empty: the lower bound exceeds the upper one; "
+                         "need lo <= hi")
+    if lo == math.inf or hi == -math.inf:
+        raise ValueError(f"bounds[{key}] = ({lo}, {hi}) admits no finite value (a lower bound of +inf or an "
+                         "upper bound of -inf); use None (or -inf for lo, +inf for hi) for no bound")
     return lo, hi
 
 
@@ -248,15 +250,13 @@ class ProblemSpec:
 
 
 def check_horizon(N) -> int:
-    if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
-        raise ValueError(f"N must be a positive integer number of steps, got {N!r}")
-    return int(N)
+    """The number of steps N: a positive integer."""
+    return step_count(N, "N (the number of steps)")
 
 
 def check_time(T) -> tuple[bool, tuple[float, float]]:
-    if isinstance(T, (bool, np.bool_, str, bytes)):
-        raise ValueError(f"T must be a positive final time or a pair (T_min, T_max), got {T!r}")
-    if not np.isscalar(T):
+    """A fixed final time T, or bounds (T_min, T_max) of a free one: (free, (T_min, T_max))."""
+    if isinstance(T, (tuple, list, np.ndarray)) and np.ndim(T) == 1:
         T_bounds = bounds_pair("T", T)
         if not T_bounds[0] > 0:
             raise ValueError(f"free final time bounds {T} must have T_min > 0")
@@ -264,13 +264,7 @@ def check_time(T) -> tuple[bool, tuple[float, float]]:
             raise ValueError(f"free final time bounds {T}: T_max must be finite (the midpoint of the bounds is "
                              "the first guess of T); give a generous finite T_max, e.g. a few times the T you expect")
         return True, T_bounds
-    try:
-        Tf = float(T)
-    except (TypeError, ValueError):
-        raise ValueError(f"T must be a positive final time or a pair (T_min, T_max), got {T!r}") from None
-    if not (Tf > 0 and math.isfinite(Tf)):
-        raise ValueError(f"T must be a positive final time, got {T!r}")
-    return False, (Tf, Tf)
+    return False, (positive_real(T, "T (the final time, or a pair (T_min, T_max) for a free final time)"),) * 2
 
 
 def boundary(eqs: DiscreteEquations, given: Mapping | None, which: str) -> np.ndarray:

@@ -364,7 +364,7 @@ def momentum_rows(e: DiscreteEquations, f: StepFunctions, st) -> np.ndarray:
     A discrete Euler–Lagrange row p_k + D1 L_d + f^-_k (or an interior row dL_d/dQ_j + f_j) has
     derivatives ~ M/h in the positions, so as N grows its Jacobian row grows like N; the position
     DMOC hands Ipopt these rows multiplied by h (units of M dq, like a collocation defect), which
-    keeps the iteration count flat in N (issue 12.5). Constraint rows (phi(q_{k+1}),
+    keeps the iteration count flat in N (measured in docs/optimal_control.md). Constraint rows (phi(q_{k+1}),
     A(q)(q_{k+1} - q_k)) depend only on the carried blocks and are left as they are. A row is a
     momentum balance if it depends on an eliminable state block (p_k), a non-carried unknown
     (interior points, multipliers) or an input.
@@ -386,7 +386,7 @@ class PositionDMOC(WaistTranscription):
 
     name = "dmoc"
     #: hand Ipopt the momentum-balance rows multiplied by h (see :func:`momentum_rows`); False
-    #: reproduces the unscaled formulation (for the before/after benchmark of issue 12.5)
+    #: reproduces the unscaled formulation (the before/after benchmark in docs/optimal_control.md)
     scale_momentum_rows = True
 
     def obstacle(self, eqs: DiscreteEquations) -> str | None:
