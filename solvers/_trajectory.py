@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field, fields as _dataclass_fields
 from pathlib import Path
 from typing import Iterator
@@ -28,6 +26,8 @@ from typing import Iterator
 import numpy as np
 
 from dmech.derive._errors import DmechError
+
+from ._files import atomic_write
 
 __all__ = ["SolverError", "Trajectory", "BatchTrajectory", "PackedLayout", "lazy_trajectory", "Table",
            "trajectory_table", "table_to_dataset", "dataset_to_table", "trajectory_from_table", "save_npz",
@@ -465,43 +465,3 @@ def load_npz(path) -> Table:
 def _plain(a: np.ndarray) -> np.ndarray:
     a = np.asarray(a)
     return a.astype(str) if a.dtype.kind == "O" else a
-
-
-class atomic_write:
-    """``with atomic_write(path) as fh``: write to a temporary file beside ``path``, then rename it
-    over ``path`` (``os.replace``, atomic on one file system); on any error the temporary file is
-    removed and ``path`` is left as it was."""
-
-    def __init__(self, path: Path, mode: str = "wb"):
-        self.path, self.mode = Path(path), mode
-
-    def __enter__(self):
-        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent or ".")
-        self.fh = os.fdopen(fd, self.mode)
-        return self.fh
-
-    def __exit__(self, kind, value, tb) -> None:
-        try:
-            if kind is None:
-                self.fh.flush()
-                os.fsync(self.fh.fileno())
-            self.fh.close()
-            if kind is None:
-                os.chmod(self.tmp, 0o666 & ~_umask())   # the mode a plain open() would have given
-                os.replace(self.tmp, self.path)
-        finally:
-            if os.path.exists(self.tmp):
-                os.unlink(self.tmp)
-
-
-def _umask() -> int:
-    """This process's umask, read without setting it (``os.umask`` would change it for every
-    thread for a moment): Linux reports it in /proc/self/status; elsewhere assume 022."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    return 0o022

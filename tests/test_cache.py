@@ -1,13 +1,26 @@
-"""The compile cache: content-addressed, never stale, safe under concurrent compiles."""
+"""The compile cache: content-addressed (the calling convention's generation included), never
+stale, private (entries 0700/0600 whatever the umask; an entry that is not the user's or is
+writable by others is rebuilt, never loaded), safe under concurrent compiles and failed writes."""
 import json
 import multiprocessing as mp
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import tempfile
+import threading
+import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sympy as sp
 
 from dmech import derive
 from dmech import solvers
+from dmech.solvers.native import _codegen
+from dmech.solvers.native._codegen import CacheError, build_sources, open_library
 
 
 def _eqs(k: float):
@@ -52,18 +65,7 @@ def test_concurrent_compiles_do_not_corrupt(tmp_path):
     assert len(entries) == 1 and entries[0].name.startswith("anharmonic-")
 
 
-# -- issue 10.6/10.7/10.11: verified loads, a hostile or read-only cache ---------------------------
-import os
-import shutil
-import subprocess
-import sys
-import tempfile
-import threading
-
-import numpy as np
-import pytest
-
-from dmech.solvers.native._codegen import CacheError, open_library
+# -- verified loads, a hostile or read-only cache ----------------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -145,11 +147,13 @@ def test_a_read_only_cache_loads_without_writing_as_another_user(built):
     try:
         os.chmod(ro, 0o755)
         _copy_entry(built, ro / "cache")
+        # entries are private (0700/0600): sharing a cache read-only is a deliberate act of its owner
+        subprocess.run(["chmod", "-R", "go+rX", str(ro / "cache")], check=True)
         before = sorted(str(p) for p in ro.rglob("*"))
         nobody = _as_nobody()
         # import as root (this machine's Python lives in root's home), then drop to nobody: every
         # file the cache load touches is then opened as an unprivileged user
-        code = ("import os, sys; sys.path.insert(0, 'tests'); import test_cache as t, solvers;"
+        code = ("import os, sys; sys.path.insert(0, 'tests'); import test_cache as t; from dmech import solvers;"
                 f"eqs = t._eqs(0.55); os.setgid({nobody.pw_gid}); os.setuid({nobody.pw_uid});"
                 f"sim = solvers.compile(eqs, directory={str(ro / 'cache')!r});"
                 "print(sim.run(q0=[1.0], v0=[0.0], h=0.01, steps=50, params={'c': 1.0})['q'][-1, 0])")
@@ -164,7 +168,7 @@ def test_a_read_only_cache_loads_without_writing_as_another_user(built):
         shutil.rmtree(ro, ignore_errors=True)
 
 
-# -- 10.8: four threads compiling the same new model, no process-wide state changed --------------
+# -- four threads compiling the same new model, no process-wide state changed ----------------------
 def test_four_threads_compile_the_same_new_model(tmp_path):
     cwd = os.getcwd()
     results, errors = [], []
@@ -201,3 +205,105 @@ def test_four_threads_compile_the_same_new_model(tmp_path):
     assert len(set(results)) == 1 and len(results) == 4
     assert os.getcwd() == cwd and writes and all(writes)
     assert len([p for p in tmp_path.iterdir() if p.is_dir() and not p.name.startswith(".")]) == 1
+
+
+# -- private entries whatever the umask; entries that are not private are rebuilt ---------------------
+_UMASK0 = """
+import os, sys, stat, json
+os.umask(0)
+sys.path.insert(0, "tests")
+import test_cache as t
+from dmech import solvers
+root = sys.argv[1] + "/deep/er/cache"
+sim = solvers.compile(t._eqs(0.61), directory=root)
+modes = {}
+for base, dirs, files in os.walk(sys.argv[1]):
+    for n in dirs + files:
+        p = os.path.join(base, n)
+        modes[os.path.relpath(p, sys.argv[1])] = stat.S_IMODE(os.lstat(p).st_mode)
+print(json.dumps(modes))
+"""
+
+
+def test_entries_are_private_whatever_the_umask(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", _UMASK0, str(tmp_path)], capture_output=True, text=True,
+                         cwd=str(root), timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    modes = json.loads(out.stdout.splitlines()[-1])
+    folders = {k: v for k, v in modes.items() if (tmp_path / k).is_dir()}
+    files = {k: v for k, v in modes.items() if not (tmp_path / k).is_dir()}
+    assert set(folders) >= {"deep", "deep/er", "deep/er/cache"} and len(files) >= 8
+    assert set(folders.values()) == {0o700}, folders          # the cache's parents too (umask 0: 0777)
+    assert set(files.values()) == {0o600}, files              # sources, objects, library, manifest, lock
+
+
+@pytest.mark.parametrize("what", ["folder", "library", "manifest"])
+def test_an_entry_writable_by_others_is_rebuilt_not_loaded(built, tmp_path, what):
+    entry, digest = _copy_entry(built, tmp_path / "c")
+    target = {"folder": entry, "library": entry / built[1].library.path.name,
+              "manifest": entry / "manifest.json"}[what]
+    os.chmod(target, 0o777 if what == "folder" else 0o666)
+    assert open_library(entry, digest) is None                 # (it was loaded before)
+    with pytest.warns(RuntimeWarning, match="is not private.*rebuilding"):
+        fresh = solvers.compile(_eqs(0.55), directory=tmp_path / "c")
+    assert fresh.library.folder == entry and open_library(entry, digest) is not None
+    assert stat.S_IMODE(target.stat().st_mode) == (0o700 if what == "folder" else 0o600)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to give an entry to another user")
+def test_an_entry_owned_by_another_user_is_rebuilt_not_loaded(built, tmp_path):
+    entry, digest = _copy_entry(built, tmp_path / "c")
+    lib = entry / built[1].library.path.name
+    os.chown(lib, 65534, 65534)                                # nobody: could have planted it
+    assert open_library(entry, digest) is None
+    with pytest.warns(RuntimeWarning, match="is not private.*owner uid 65534"):
+        fresh = solvers.compile(_eqs(0.55), directory=tmp_path / "c")
+    assert lib.stat().st_uid == os.geteuid() and fresh.library.folder == entry
+
+
+_C = "int dmech_probe_add(int a, int b) { return a + b; }\n"
+
+
+def test_the_abi_generation_is_part_of_the_cache_key(tmp_path, monkeypatch):
+    """A library built under another calling convention is rebuilt, never called: no code path
+    keeps compatibility with older generations."""
+    a = build_sources("probe", _C, "", directory=tmp_path)
+    monkeypatch.setattr(_codegen, "ABI_VERSION", _codegen.ABI_VERSION + 1)
+    b = build_sources("probe", _C, "", directory=tmp_path)
+    assert a.folder != b.folder and b.manifest["abi"] == _codegen.ABI_VERSION
+    assert (a.folder / "dmech_abi.h").is_file() and a.cdll.dmech_probe_add(2, 3) == 5
+
+
+class _FailingFile:
+    """A file whose write stores half of the data and then fails, as on a full disk."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def write(self, data):
+        self.f.write(data[: len(data) // 2])
+        raise OSError(28, "No space left on device")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.f.close()
+
+
+def _failing_fdopen(real):
+    return lambda fd, *a, **k: _FailingFile(real(fd, *a, **k))
+
+
+def test_a_write_failing_mid_way_leaves_no_entry_and_the_next_build_works(tmp_path, monkeypatch):
+    real = os.fdopen
+    monkeypatch.setattr(os, "fdopen", _failing_fdopen(real))
+    with pytest.raises(CacheError, match="writing the sources of probe2 into the compile cache .*No space left"):
+        build_sources("probe2", _C, "", directory=tmp_path)
+    assert [p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock")] == []   # no entry, no build folder
+    monkeypatch.setattr(os, "fdopen", real)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                           # a clean first build: no "corrupt" warning
+        lib = build_sources("probe2", _C, "", directory=tmp_path)
+    assert lib.cdll.dmech_probe_add(1, 1) == 2

@@ -82,10 +82,15 @@ def test_default_tol_run_stays_at_the_round_off_run():
 
 
 def test_carry_layout_matches_the_template():
-    text = resources.files("dmech.solvers.native").joinpath("templates", "run_driver.c").read_text()
-    assert f"#define DMECH_NHIST {solvers._driver.NHIST}\n" in text
-    assert "#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 5)" in text
-    assert solvers._driver.carry_size(3) == 9 + (solvers._driver.NHIST + 2) * 3 + 5
+    """The carried state's size: one formula in dmech_abi.h (which the driver uses) and in _abi."""
+    from dmech.solvers.native import _abi
+
+    templates = resources.files("dmech.solvers.native").joinpath("templates")
+    abi = templates.joinpath("dmech_abi.h").read_text()
+    assert f"#define DMECH_NHIST {_abi.NHIST}\n" in abi
+    assert "#define DMECH_CARRY_SIZE(nz) ((nz) * (nz) + (DMECH_NHIST + 2) * (nz) + 5)" in abi
+    assert "#define DMECH_CARRY DMECH_CARRY_SIZE(NZ)" in templates.joinpath("run_driver.c").read_text()
+    assert _abi.carry_size(3) == 9 + (_abi.NHIST + 2) * 3 + 5
 
 
 def test_jacobian_in_column_blocks_equals_the_whole(tmp_path):
@@ -329,7 +334,7 @@ def test_split_run_equals_single_run(label, eqs, params, initial):
 def test_model_named_like_a_predefined_macro_compiles(name, tmp_path):
     """The driver pasted the model's name through DMECH_CAT(DMECH_NAME, suffix), which expands a
     name that is a macro itself (gcc predefines linux = 1; NULL is ((void*)0)): a CompileError.
-    Every <name>_<suffix> is now a #define of its own (solvers._driver.DRIVER_FUNCTIONS)."""
+    Every <name>_<suffix> is now a #define of its own (solvers.native._driver.DRIVER_FUNCTIONS)."""
     import re
 
     from dmech.solvers.native._driver import DRIVER_FUNCTIONS, driver_template

@@ -5,11 +5,17 @@ A library is the C that CasADi generates for a set of Functions, plus optional h
 ``<cache>/<name>-<hash>/``. The hash covers every input that affects the binary or its description:
 the C text, the compiler and its flags, the CasADi version and the manifest, so a stale library
 is never loaded.
+The key also covers the calling convention's generation (:data:`._abi.ABI_VERSION`) and its
+header ``dmech_abi.h``, which every entry holds next to its sources: a library of another
+generation is rebuilt, never called.
 The manifest records the SHA-256 and size of the library, checked before every load; a corrupt
-entry is rebuilt (with a warning), a cache folder writable by other users is refused, and a
-verified entry loads without writing (a read-only cache works). Builds happen in a temporary
-folder that is renamed into place (atomic on one file system) under a file lock, so concurrent
-processes compiling the same model neither corrupt nor duplicate it.
+entry is rebuilt (with a warning). Entries are private (folders 0700, files 0600, whatever the
+umask); an entry owned by another user (other than root) or writable by group or others is never
+loaded but rebuilt, a cache folder writable by other users is refused, and a verified entry loads
+without writing (a read-only cache works). Builds happen in a temporary folder that is renamed
+into place (atomic on one file system) under a file lock, so concurrent processes compiling the
+same model neither corrupt nor duplicate it. Each stage of a build is logged (``logging`` logger
+``dmech``, level INFO). See docs/core_pipeline.md ("Reliability", "The cache's security model").
 """
 from __future__ import annotations
 
@@ -17,6 +23,7 @@ import ctypes
 import concurrent.futures
 import hashlib
 import json
+import logging
 import os
 import shutil
 import stat
@@ -31,19 +38,36 @@ from typing import Mapping, Sequence
 import casadi as ca
 import platformdirs
 from filelock import FileLock
-from dmech.derive._errors import DmechError
 
+from dmech.derive._errors import DmechError
 from dmech.solvers._progress import FallbackWarning
+
+from ._abi import ABI_VERSION
+from dmech.solvers._files import PRIVATE_FILE, PRIVATE_FOLDER, write_atomic
+from ._templates import template_text
 
 __all__ = ["CompileError", "CacheError", "Library", "build_library", "build_sources", "library_sources",
            "open_library", "check_cache_dir",
-           "find_compiler", "default_cache_dir", "generate_c", "generate_units", "DEFAULT_CFLAGS"]
+           "find_compiler", "default_cache_dir", "generate_c", "generate_units", "DEFAULT_CFLAGS", "ABI_HEADER",
+           "warn_fallback", "LOG"]
 
 DEFAULT_CFLAGS = ("-O2", "-fPIC", "-shared")
 
+#: The header of the calling convention, written into every cache entry next to the sources.
+ABI_HEADER = "dmech_abi.h"
+
+#: Where builds say what they do (INFO: each stage, the size of the C, an estimate of the compile time).
+LOG = logging.getLogger("dmech")
+
+#: Bytes of generated C that gcc -O2 compiles per second on one core, for the estimate logged
+#: before a build (measured on this project's machine, CPU time: 85-90 kB/s for the 8- and 20-link
+#: chains' CasADi code at -O2, 240 kB/s at -O1; an estimate only, other machines differ).
+_C_BYTES_PER_SECOND = 9e4
+
 
 class CompileError(DmechError, RuntimeError):
-    """No C compiler, or the compiler rejected the generated code."""
+    """No C compiler (or ``$CC`` names none), the compiler rejected the generated code, or it
+    wrote a library that cannot be loaded."""
 
 
 def default_cache_dir() -> Path:
@@ -66,9 +90,23 @@ def default_cache_dir() -> Path:
 
 
 def find_compiler() -> str | None:
-    """The C compiler to use: ``$CC``, else ``cc``, else ``gcc``; None if there is none."""
-    for cand in (os.environ.get("CC"), "cc", "gcc"):
-        if cand and shutil.which(cand):
+    """The C compiler to use: ``$CC`` if set, else ``cc``, else ``gcc``; None if there is none.
+
+    Raises
+    ------
+    CompileError
+        If ``$CC`` is set but names no executable (it is not silently replaced by ``cc``).
+    """
+    env = os.environ.get("CC")
+    if env:
+        found = shutil.which(env)
+        if found is None:
+            raise CompileError(f"CC={env!r} is not an executable C compiler (not found on PATH); set CC to an "
+                               "installed compiler (one program, e.g. CC=gcc; flags go in cflags=), or unset CC "
+                               "to use cc")
+        return found
+    for cand in ("cc", "gcc"):
+        if shutil.which(cand):
             return shutil.which(cand)
     return None
 
@@ -150,6 +188,43 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _trusted(st: os.stat_result) -> bool:
+    """Owned by this user or root (who can replace any file anyway), and writable by no one else."""
+    euid = getattr(os, "geteuid", None)
+    owner_ok = euid is None or st.st_uid in (euid(), 0)
+    return owner_ok and not st.st_mode & 0o022
+
+
+def _entry_problem(folder: Path, digest: str | None) -> tuple[Library | None, str | None]:
+    """(the verified library, None), or (None, why the entry cannot be loaded: "missing", "unsafe: ..."
+    or "corrupt")."""
+    try:
+        st = os.lstat(folder)
+    except FileNotFoundError:
+        return None, "missing"
+    except OSError:
+        return None, "corrupt"
+    try:
+        if not stat.S_ISDIR(st.st_mode) or not _trusted(st):
+            return None, f"unsafe: owner uid {st.st_uid}, mode {stat.S_IMODE(st.st_mode):o}"
+        mpath = folder / "manifest.json"
+        mst = os.lstat(mpath)
+        if not stat.S_ISREG(mst.st_mode) or not _trusted(mst):
+            return None, f"unsafe: manifest.json has owner uid {mst.st_uid}, mode {stat.S_IMODE(mst.st_mode):o}"
+        m = json.loads(mpath.read_text())
+        lib = folder / f"lib{m['name']}.so"
+        if digest is not None and m.get("hash") != digest:
+            return None, "corrupt"
+        lst = os.lstat(lib)
+        if not stat.S_ISREG(lst.st_mode) or not _trusted(lst):
+            return None, f"unsafe: {lib.name} has owner uid {lst.st_uid}, mode {stat.S_IMODE(lst.st_mode):o}"
+        if lst.st_size != m.get("size") or _file_sha256(lib) != m.get("sha256"):
+            return None, "corrupt"
+    except (OSError, ValueError, KeyError, TypeError):
+        return None, "corrupt"
+    return Library(lib, folder, m), None
+
+
 def check_cache_dir(root: Path) -> None:
     """Refuse a cache folder that users other than its owner can write to (:class:`CacheError`).
 
@@ -165,21 +240,11 @@ def check_cache_dir(root: Path) -> None:
 
 
 def open_library(folder: str | Path, digest: str | None) -> Library | None:
-    """The library in the cache entry ``folder`` if its manifest has ``digest`` and the file's
-    size and SHA-256 match the manifest; None otherwise. Only reads (works on a read-only cache)."""
-    folder = Path(folder)
-    try:
-        if folder.stat().st_mode & 0o022:
-            return None
-        m = json.loads((folder / "manifest.json").read_text())
-        lib = folder / f"lib{m['name']}.so"
-        if digest is not None and m.get("hash") != digest:
-            return None
-        if lib.stat().st_size != m.get("size") or _file_sha256(lib) != m.get("sha256"):
-            return None
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return Library(lib, folder, m)
+    """The library in the cache entry ``folder`` if its manifest has ``digest``, the file's size
+    and SHA-256 match the manifest, and the folder, manifest and library are owned by this user
+    (or root) and writable by no one else (no symbolic links); None otherwise. Only reads (works on
+    a read-only cache)."""
+    return _entry_problem(Path(folder), digest)[0]
 
 
 #: Linking with these makes GCC add crtfastmath.o, whose constructor switches the loading thread's
@@ -207,7 +272,11 @@ def _cores() -> int:
 
 
 def _run_compiler(cmd: list[str], name: str) -> None:
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as e:
+        raise CompileError(f"compiling {name} failed: the compiler {cmd[0]} could not be run ({e}); set CC to an "
+                           "installed C compiler") from e
     if proc.returncode != 0:
         raise CompileError(f"compiling {name} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
 
@@ -255,7 +324,7 @@ def build_library(functions: Sequence[ca.Function], name: str, *, extra_sources:
     name : str
         File stem and library name.
     extra_sources : dict of file name to C text, optional
-        Compiled into the same library (they may ``#include "<name>.h"``).
+        Compiled into the same library (they may ``#include "<name>.h"`` and ``"dmech_abi.h"``).
     manifest : dict, optional
         Extra entries for ``manifest.json`` (layout, scheme, reference...). They are part of the
         cache key: two models with the same C text but different layouts get their own entries.
@@ -272,19 +341,26 @@ def build_library(functions: Sequence[ca.Function], name: str, *, extra_sources:
     Raises
     ------
     CompileError
-        If there is no compiler or compilation fails (the compiler's message is included).
+        If there is no compiler (or ``$CC`` names none), compilation fails (the compiler's
+        message is included) or the compiler wrote a library that cannot be loaded.
     CacheError
-        If the cache folder is writable by other users, or read-only without the entry.
+        If the cache folder is writable by other users, cannot be created or written, or is
+        read-only without the entry.
     """
     if (compiler or find_compiler()) is None:
         raise CompileError("no C compiler found (looked for $CC, cc, gcc); install gcc, or use "
                            "backend='vm' to run in CasADi's virtual machine without compiling")
     layouts = [_layout(f) for f in functions]
+    LOG.info("generating C for %s (%d functions)", name, len(functions))
+    tic = time.perf_counter()
     if unit_flags is None:
         source, header = generate_c(functions, name)
+        LOG.info("generated %s of C for %s in %.1f s", _megabytes(len(source)), name, time.perf_counter() - tic)
         return build_sources(name, source, header, extra_sources=extra_sources, manifest=manifest,
                              layouts=layouts, directory=directory, cflags=cflags, compiler=compiler)
     units, header = generate_units(functions, name)
+    LOG.info("generated %s of C for %s in %.1f s", _megabytes(sum(map(len, units.values()))), name,
+             time.perf_counter() - tic)
     files = [f"{f.name()}.c" for f in functions]
     files[0] = f"{name}.c"
     texts = dict(zip(files, units.values()))
@@ -297,8 +373,12 @@ def build_library(functions: Sequence[ca.Function], name: str, *, extra_sources:
                          compiler=compiler, unit_flags={k: v for k, v in per_file.items() if v})
 
 
+def _megabytes(n: int) -> str:
+    return f"{n / 1e6:.2f} MB" if n >= 1e4 else f"{n / 1e3:.1f} kB"
+
+
 #: Manifest entries written by the build itself; the others come from the caller (and are hashed).
-_BUILD_KEYS = ("name", "hash", "sha256", "size", "casadi", "compiler", "cflags", "functions", "sources",
+_BUILD_KEYS = ("name", "hash", "abi", "sha256", "size", "casadi", "compiler", "cflags", "functions", "sources",
                "extra_sources", "unit_flags")
 
 
@@ -314,6 +394,45 @@ def library_sources(lib: Library) -> dict:
             "unit_flags": {k: tuple(v) for k, v in m.get("unit_flags", {}).items()}}
 
 
+def _cache_root(directory: str | Path | None) -> Path:
+    """The cache root, created (with every missing parent) private to this user: 0700 whatever the
+    umask. A folder that cannot be created is a :class:`CacheError` naming ``$DMECH_CACHE``."""
+    root = Path(directory) if directory is not None else default_cache_dir()
+    where = ("the folder given as directory=" if directory is not None else
+             "$DMECH_CACHE" if os.environ.get("DMECH_CACHE") else "the per-user cache folder (from $HOME)")
+    if not root.is_absolute() and directory is None:
+        raise CacheError(f"the compile cache folder {str(root)!r} ({where}) is not an absolute path (is HOME "
+                         "set?); set $DMECH_CACHE to a writable folder, or pass directory=")
+    missing = []
+    p = root
+    try:
+        while not p.is_dir():
+            missing.append(p)
+            if p.parent == p:
+                break
+            p = p.parent
+        for d in reversed(missing):
+            try:
+                d.mkdir(mode=PRIVATE_FOLDER)
+            except FileExistsError:
+                if not d.is_dir():
+                    raise
+                continue
+            os.chmod(d, PRIVATE_FOLDER)
+    except OSError as e:
+        raise CacheError(f"cannot create the compile cache folder {root} ({where}): {e.strerror or e}; set "
+                         "$DMECH_CACHE to a writable folder, or pass directory=") from e
+    return root
+
+
+def _hash(parts: Sequence[str]) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
 def build_sources(name: str, source: str, header: str, *, extra_sources: dict[str, str] | None = None,
                   manifest: dict | None = None, layouts: Sequence[dict] = (), directory: str | Path | None = None,
                   cflags: Sequence[str] = DEFAULT_CFLAGS, compiler: str | None = None,
@@ -321,71 +440,114 @@ def build_sources(name: str, source: str, header: str, *, extra_sources: dict[st
     """Compile and load already generated C (see :func:`build_library`, which generates it).
 
     Every C source is compiled on its own (in parallel on the available cores) with ``cflags``
-    followed by its entry in ``unit_flags`` (file name -> flags), then linked."""
+    followed by its entry in ``unit_flags`` (file name -> flags), then linked. ``dmech_abi.h``
+    (the calling convention) is written next to the sources of every entry. The library is
+    loaded once right after the build: a compiler that wrote something unloadable is a
+    :class:`CompileError`, and the entry is not kept."""
     cc = compiler or find_compiler()
     if cc is None:
         raise CompileError("no C compiler found (looked for $CC, cc, gcc); install gcc, or use "
                            "backend='vm' to run in CasADi's virtual machine without compiling")
-    extra_sources = dict(extra_sources or {})
+    extra_sources = {k: v for k, v in (extra_sources or {}).items() if k != ABI_HEADER}
+    abi_header = template_text(ABI_HEADER)
     extra_manifest = json.loads(json.dumps(manifest or {}, default=str))
     unit_flags = {k: [str(f) for f in v] for k, v in sorted((unit_flags or {}).items()) if v}
     cc_id = _compiler_id(cc)
-    h = hashlib.sha256()
-    parts = [source, header, *[k + v for k, v in sorted(extra_sources.items())], " ".join(cflags),
-             cc_id, ca.__version__, json.dumps(extra_manifest, sort_keys=True)]
-    if unit_flags:   # (absent: the same key as before unit flags existed)
-        parts.append(json.dumps(unit_flags, sort_keys=True))
-    for part in parts:
-        h.update(part.encode())
-        h.update(b"\0")
-    digest = h.hexdigest()
-    root = Path(directory) if directory is not None else default_cache_dir()
-    if not root.exists():
-        root.mkdir(parents=True, exist_ok=True, mode=0o755)
+    digest = _hash([source, header, *[k + v for k, v in sorted(extra_sources.items())], " ".join(cflags), cc_id,
+                    ca.__version__, json.dumps(extra_manifest, sort_keys=True), json.dumps(unit_flags, sort_keys=True),
+                    f"abi {ABI_VERSION}", abi_header])
+    root = _cache_root(directory)
     check_cache_dir(root)
     folder = root / f"{name}-{digest[:16]}"
-    found = open_library(folder, digest)
+    found, problem = _entry_problem(folder, digest)
     if found is not None:
+        LOG.debug("%s: cache entry %s verified", name, folder)
         return found
     if not os.access(root, os.W_OK):
         raise CacheError(f"the compile cache {root} is read-only and has no valid entry {folder.name} for "
                          f"{name}; pass directory= or set $DMECH_CACHE to a writable folder")
-    with FileLock(str(root / f".{name}-{digest[:16]}.lock")):
-        found = open_library(folder, digest)   # another process may have built it meanwhile
+    with FileLock(str(root / f".{name}-{digest[:16]}.lock"), mode=PRIVATE_FILE):
+        found, problem = _entry_problem(folder, digest)   # another process may have built it meanwhile
         if found is not None:
             return found
-        if folder.exists():
+        if problem.startswith("unsafe"):
+            warnings.warn(f"the cache entry {folder} is not private ({problem[8:]}: it must be owned by you and "
+                          "writable by no one else, or a library planted there would be run); rebuilding it",
+                          RuntimeWarning, stacklevel=3)
+        elif problem != "missing":
             warnings.warn(f"the cache entry {folder} is corrupt or was altered (its library does not match "
                           "the size and SHA-256 in its manifest); rebuilding it", RuntimeWarning, stacklevel=3)
         _clean_stale_builds(root)
-        tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=root))
-        try:
-            os.chmod(tmp, 0o755)   # readable by others, so a built cache can be shared read-only
-            (tmp / f"{name}.c").write_text(source)
-            (tmp / f"{name}.h").write_text(header)
-            for fn, text in extra_sources.items():
-                (tmp / fn).write_text(text)
-            c_files = [f"{name}.c", *[f for f in extra_sources if f.endswith(".c")]]
-            lib_tmp = tmp / f"lib{name}.so"
-            compile_, link = _commands(cc, cflags, [tmp / f for f in c_files], lib_tmp, unit_flags)
-            _compile_and_link(compile_, link, [(tmp / f).stat().st_size for f in c_files], name)
-            info = {"name": name, "hash": digest, "sha256": _file_sha256(lib_tmp), "size": lib_tmp.stat().st_size,
-                    "casadi": ca.__version__, "compiler": cc_id, "cflags": list(cflags), "unit_flags": unit_flags,
-                    "functions": list(layouts), "sources": c_files,
-                    "extra_sources": sorted(extra_sources)} | extra_manifest
-            (tmp / "manifest.json").write_text(json.dumps(info, indent=2, default=str))
-            if folder.exists():   # the corrupt entry: moved aside in one rename, then deleted
-                aside = Path(tempfile.mkdtemp(prefix=".build-old-", dir=root))
-                os.rename(folder, aside / "entry")
-                shutil.rmtree(aside, ignore_errors=True)
-            os.rename(tmp, folder)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-    found = open_library(folder, digest)
+        _build_entry(root, folder, name, digest, cc, cc_id, source, header, abi_header, extra_sources,
+                     extra_manifest, layouts, cflags, unit_flags)
+    found, problem = _entry_problem(folder, digest)
     if found is None:
-        raise CacheError(f"the cache entry {folder} did not verify right after it was built")
+        raise CacheError(f"the cache entry {folder} did not verify right after it was built ({problem})")
+    try:
+        found.cdll   # (kept on the Library: loaded once)
+    except OSError as e:
+        try:
+            _remove_entry(root, folder)
+        except OSError:
+            pass
+        raise CompileError(f"compiling {name} with {cc} produced a library that cannot be loaded ({e}); "
+                           "check the compiler (CC) and cflags") from e
     return found
+
+
+def _remove_entry(root: Path, folder: Path) -> None:
+    """Move ``folder`` aside in one rename within ``root`` (so no reader sees it half-deleted),
+    then delete it; leftovers are named like build folders and cleaned later."""
+    aside = root / f".build-old-{os.getpid()}-{time.monotonic_ns()}"
+    os.rename(folder, aside)
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _build_entry(root: Path, folder: Path, name: str, digest: str, cc: str, cc_id: str, source: str, header: str,
+                 abi_header: str, extra_sources: dict[str, str], extra_manifest: dict, layouts: Sequence[dict],
+                 cflags: Sequence[str], unit_flags: dict[str, list[str]]) -> None:
+    """Build the entry in a private temporary folder of ``root`` and rename it to ``folder``."""
+    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=root))   # (mkdtemp: 0700)
+    try:
+        texts = {f"{name}.c": source, f"{name}.h": header, ABI_HEADER: abi_header, **extra_sources}
+        try:
+            os.chmod(tmp, PRIVATE_FOLDER)
+            for fn, text in texts.items():
+                write_atomic(tmp / fn, text, PRIVATE_FILE)
+        except OSError as e:
+            raise CacheError(f"writing the sources of {name} into the compile cache {root} failed ({e}); free "
+                             "space there, or set $DMECH_CACHE to another folder") from e
+        c_files = [f"{name}.c", *[f for f in extra_sources if f.endswith(".c")]]
+        lib_tmp = tmp / f"lib{name}.so"
+        compile_, link = _commands(cc, cflags, [tmp / f for f in c_files], lib_tmp, unit_flags)
+        size = sum(len(texts[f]) for f in c_files)
+        workers = min(len(c_files), _cores())
+        longest = max(len(texts[f]) for f in c_files)
+        estimate = max(size / workers, longest) / _C_BYTES_PER_SECOND
+        LOG.info("compiling %s: %d units, %s of C, with %s (%d at a time); estimated %.0f s", name, len(c_files),
+                 _megabytes(size), cc, workers, max(estimate, 1.0))
+        tic = time.perf_counter()
+        _compile_and_link(compile_, link, [len(texts[f]) for f in c_files], name)
+        if not lib_tmp.is_file():
+            raise CompileError(f"compiling {name} with {cc} wrote no library {lib_tmp.name}; check the compiler (CC)")
+        try:
+            for p in tmp.iterdir():   # the compiler's outputs follow the umask: private like the rest
+                os.chmod(p, PRIVATE_FILE)
+            info = {"name": name, "hash": digest, "abi": ABI_VERSION, "sha256": _file_sha256(lib_tmp),
+                    "size": lib_tmp.stat().st_size, "casadi": ca.__version__, "compiler": cc_id,
+                    "cflags": list(cflags), "unit_flags": unit_flags, "functions": list(layouts), "sources": c_files,
+                    "extra_sources": sorted(extra_sources)} | extra_manifest
+            write_atomic(tmp / "manifest.json", json.dumps(info, indent=2, default=str), PRIVATE_FILE)
+            if folder.exists() or folder.is_symlink():   # the corrupt or unsafe entry: moved aside, deleted
+                _remove_entry(root, folder)
+            os.rename(tmp, folder)
+        except OSError as e:
+            raise CacheError(f"storing the library of {name} in the compile cache {root} failed ({e}); free space "
+                             "there, or set $DMECH_CACHE to another folder") from e
+        LOG.info("built %s in %.1f s (%s)", name, time.perf_counter() - tic, folder)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _layout(f: ca.Function) -> dict:

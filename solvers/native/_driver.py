@@ -1,103 +1,73 @@
 """The C stepping driver compiled next to CasADi's generated code.
 
-``<name>_run`` (``solvers/templates/run_driver.c``, a plain C file that also compiles on its own)
-loops over the steps entirely in C. Each step solves the residual with Newton's method —
-residual and dense Jacobian from the generated ``<name>_residual`` and ``<name>_jacobian``, LU
-with partial pivoting in the driver — and stops when every residual row satisfies
-|r_i| <= tol + rtol s_i, s_i the size of the row's terms; see the template's header. The
+``<name>_run`` (``templates/run_driver.c``, a plain C file that also compiles on its own) loops
+over the steps entirely in C. Each step solves the residual with Newton's method — residual and
+dense Jacobian from the generated ``<name>_residual`` and ``<name>_jacobian``, LU with partial
+pivoting in the driver — and stops when every residual row satisfies |r_i| <= tol + rtol s_i,
+s_i the size of the row's terms; see the template's header and docs/core_pipeline.md. The
 residual function also returns the state update and the next Newton guess at the same iterate,
 so the converged step needs no further evaluation; ``<name>_invariants`` gives the invariants.
 A failed step is reported with its index and a failure code (:data:`FAILURES`), decided with
-bit-pattern finiteness tests that hold under ``-ffast-math``.
+bit-pattern finiteness tests that hold under ``-ffast-math``. The calling convention (prototypes,
+codes, sizes) is :mod:`._abi`; its names are re-exported here for the modules that import them
+from this one.
 """
 from __future__ import annotations
 
-import functools
-from pathlib import Path
+from collections.abc import Sequence
 
-__all__ = ["driver_source", "driver_template", "carry_size", "FAILURES", "failure_reason"]
+from ._abi import FAILURES, NAMED_FUNCTIONS, NHIST, carry_size, casadi_prototypes, failure_reason
+from ._templates import render, template_text
 
-#: What the driver's failure codes (``NIT[k] = -code`` at the failed step k) mean.
-FAILURES = {
-    1: "did not converge within max_iter Newton iterations",
-    2: "the Newton system is singular (a zero or negligible pivot of the Newton matrix: e.g. "
-       "dependent or degenerate constraints, a singular mass matrix)",
-    3: "the Newton matrix is not finite",
-    4: "the residual is not finite",
-    5: "the next state or the invariants are not finite (the dynamics overflowed)",
-    6: "a generated function reported an evaluation error",
-}
-
-#: How many of the predictor's past errors the driver keeps (``DMECH_NHIST`` in the template).
-NHIST = 4
-
-
-def carry_size(nz: int) -> int:
-    """Doubles of the state ``<name>_run_carry`` hands from call to call (``DMECH_CARRY`` in
-    solvers/templates/run_driver.c): the backward differences of the predictor's last NHIST
-    errors, their count, the degree of their extrapolation, two flags (factors present, last
-    first guess within tol), the round-off floor, the row weights, the pivots and the LU factors
-    of the Newton matrix."""
-    return nz * nz + (NHIST + 2) * nz + 5
-
-
-def failure_reason(code: int) -> str:
-    """The text for a driver failure code (``-NIT[k]`` of the failed step)."""
-    return FAILURES.get(int(code), f"failed with unknown code {code}")
-
-
-@functools.cache
-def driver_template() -> str:
-    """The driver's C source as shipped (``solvers/templates/run_driver.c``), read once.
-
-    A plain path next to this module rather than ``importlib.resources``: the latter imports
-    ``importlib.readers`` lazily, which fails in a process that has dropped its privileges after
-    start-up (a read-only cache loaded as another user)."""
-    return (Path(__file__).resolve().parent / "templates" / "run_driver.c").read_text()
-
+__all__ = ["driver_source", "driver_template", "driver_config", "carry_size", "FAILURES", "failure_reason", "NHIST",
+           "DRIVER_FUNCTIONS"]
 
 #: the suffixes of every <name>_<suffix> function the driver template names through DMECH_FN
 DRIVER_FUNCTIONS = ("run", "run_carry", "run_every", "residual", "residual_work", "jacobian", "jacobian_work",
                     "residual_jacobian", "residual_jacobian_work", "invariants", "invariants_work")
 
 
-def driver_source(name: str, sizes: dict[str, int], rtol: float = 4e-15, jacobian_columns=(),
+def driver_template() -> str:
+    """The driver's C source as shipped (``templates/run_driver.c``)."""
+    return template_text("run_driver.c")
+
+
+def driver_config(name: str, sizes: dict[str, int], what: str, template: str) -> str:
+    """The ``#define`` lines a driver template is compiled with (``templates/driver_config.h``):
+    the model's name, ``DMECH_FN_<suffix>`` for every function the templates name, the block sizes.
+    ``sizes`` has x, z, u, inv and optionally p, d, cons (0 when absent)."""
+    functions = "".join(f"#define DMECH_FN_{f} {name}_{f}\n" for f in NAMED_FUNCTIONS)
+    return render("driver_config.h", what=what, name=name, template=template, function_defines=functions,
+                  nx=sizes["x"], nz=sizes["z"], nu=sizes["u"], np=sizes.get("p", 0), nd=sizes.get("d", 0),
+                  ncons=sizes.get("cons", 0), ninv=sizes["inv"])
+
+
+def driver_source(name: str, sizes: dict[str, int], rtol: float = 4e-15, jacobian_columns: Sequence[int] = (),
                   keep_jacobian: bool = False, residual_jacobian: bool = False) -> str:
     """C source of ``<name>_run`` for equations with the given block sizes and relative
-    tolerance (the template with its ``#define`` lines filled in). ``jacobian_columns``: the
-    column offsets of the Jacobian's blocks ``<name>_jacobian<k>`` (see
-    :func:`solvers._functions.jacobian_blocks`); empty for the one ``<name>_jacobian``.
+    tolerance (the template with its ``#define`` lines filled in). It includes ``dmech_abi.h``,
+    which every build and export ships next to it.
+
+    ``jacobian_columns``: the column offsets of the Jacobian's blocks ``<name>_jacobian<k>`` (see
+    :func:`dmech.solvers._functions.jacobian_blocks`); empty for the one ``<name>_jacobian``.
     ``keep_jacobian``: keep the Newton matrix's factors from step to step (``DMECH_KEEP_JAC``;
     see ``StepFunctions.keep_jacobian`` for when dmech chooses it). ``residual_jacobian``: each
     step's first iterate is evaluated by ``<name>_residual_jacobian`` (``DMECH_RES_JAC``; see
-    ``StepFunctions.fuse_first``)."""
-    head = (f"/* dmech stepping driver for {name} (generated by dmech from "
-            "solvers/templates/run_driver.c; do not edit). */\n"
-            f"long long {name}_run(long long n, const double* x0, const double* zg0, const double* U,\n"
-            "                     const double* P, double h, double tol, long long max_iter, double* X,\n"
-            "                     double* Z, double* R, double* INV, long long* NIT, double* TOL);\n"
-            f"long long {name}_run_carry(long long n, const double* x0, const double* zg0, const double* U,\n"
-            "                           const double* P, double h, double tol, long long max_iter, double* X,\n"
-            "                           double* Z, double* R, double* INV, long long* NIT, double* TOL,\n"
-            "                           double* E);\n"
-            f"long long {name}_run_every(long long n, long long every, long long first, const double* x0,\n"
-            "                           const double* zg0, const double* U, const double* P, double h, double tol,\n"
-            "                           long long max_iter, double* X, double* Z, double* R, double* INV,\n"
-            "                           long long* NIT, double* TOL, double* E);\n"
-            f"#define DMECH_NAME {name}\n"
-            + "".join(f"#define DMECH_FN_{f} {name}_{f}\n" for f in DRIVER_FUNCTIONS) +
-            f"#define NX {sizes['x']}\n#define NZ {sizes['z']}\n#define NU {sizes['u']}\n"
-            f"#define NINV {sizes['inv']}\n#define DMECH_RTOL {float(rtol)!r}\n"
-            f"#define DMECH_KEEP_JAC {int(bool(keep_jacobian))}\n"
-            f"#define DMECH_RES_JAC {int(bool(residual_jacobian))}\n")
+    ``StepFunctions.fuse_first``).
+
+    Examples
+    --------
+    >>> src = driver_source("pendulum", {"x": 2, "z": 1, "u": 0, "inv": 1})
+    >>> "#define DMECH_FN_run pendulum_run" in src and src.endswith(driver_template())
+    True
+    """
+    blocks = ""
     if jacobian_columns:
         k = len(jacobian_columns) - 1
-        # (casadi_real = double and casadi_int = long long int, as generated: see generate_c)
-        sig = "(const double** arg, double** res, long long int* iw, double* w, int mem)"
-        wsig = "(long long int* sz_arg, long long int* sz_res, long long int* sz_iw, long long int* sz_w)"
-        head += "".join(f"int {name}_jacobian{b}{sig};\nint {name}_jacobian{b}_work{wsig};\n" for b in range(k))
-        head += (f"#define DMECH_NJAC {k}\n"
-                 f"#define DMECH_JAC_FUNCS {{{', '.join(f'{name}_jacobian{b}' for b in range(k))}}}\n"
-                 f"#define DMECH_JAC_WORKS {{{', '.join(f'{name}_jacobian{b}_work' for b in range(k))}}}\n"
-                 f"#define DMECH_JAC_COLS {{{', '.join(map(str, jacobian_columns))}}}\n")
-    return head + driver_template()
+        fns = [f"{name}_jacobian{b}" for b in range(k)]
+        blocks = render("driver_jacobian_blocks.h", njac=k, prototypes="".join(map(casadi_prototypes, fns)),
+                        functions=", ".join(fns), works=", ".join(f"{f}_work" for f in fns),
+                        columns=", ".join(map(str, jacobian_columns)))
+    options = render("driver_options.h", rtol=repr(float(rtol)), keep_jacobian=int(bool(keep_jacobian)),
+                     residual_jacobian=int(bool(residual_jacobian)), jacobian_blocks=blocks)
+    return driver_config(name, sizes, "stepping driver", "run_driver.c") + options + driver_template()

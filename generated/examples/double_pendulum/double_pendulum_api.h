@@ -18,8 +18,12 @@ extern "C" {
 #define DOUBLE_PENDULUM_CONS_TOL 1e-09
 
 #define DOUBLE_PENDULUM_CARRY 21
+/* what double_pendulum_run returns when every step met tol, and when it could not allocate its work arrays */
+#define DOUBLE_PENDULUM_RUN_OK (-1)
+#define DOUBLE_PENDULUM_NO_MEMORY (-2)
 
-/* the whole run: -1 when every step met tol, else the first failed step */
+/* the whole run: -1 when every step met tol, -2 out of memory, else the first failed step k
+   (NIT[k] = -code, a failure code of dmech_abi.h) */
 long long double_pendulum_run(long long n, const double* x0, const double* zg0, const double* U, const double* P, double h, double tol, long long max_iter, double* X, double* Z, double* R, double* INV, long long* NIT, double* TOL);
 /* the same, continuing a run: E (DOUBLE_PENDULUM_CARRY doubles, zero before the first call) carries what one
    step hands the next (the Newton predictor's correction, kept Newton factors), so a run
@@ -39,6 +43,7 @@ int double_pendulum_jacobian_eval(const casadi_real* z, const casadi_real* x, co
 int double_pendulum_invariants_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* inv);
 /* d[4], p[5], h[1] -> x0[4], zg0[2], cons[0] (dense, column-major); 0 on success */
 int double_pendulum_init_eval(const casadi_real* d, const casadi_real* p, const casadi_real* h, casadi_real* x0, casadi_real* zg0, casadi_real* cons);
+
 #ifdef __cplusplus
 }
 #endif

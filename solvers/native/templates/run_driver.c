@@ -1,7 +1,8 @@
 /* dmech stepping driver: <name>_run loops over the steps of a discrete scheme entirely in C.
  *
- * dmech prepends the model's name and block sizes (#define DMECH_NAME, NX, NZ, NU, NINV) and
- * compiles this file next to the C that CasADi generates for the model:
+ * dmech prepends the model's name and block sizes (templates/driver_config.h: DMECH_NAME, NX, NZ,
+ * NU, NINV) and compiles this file next to the C that CasADi generates for the model and the
+ * header of the calling convention, dmech_abi.h (prototypes, failure codes, DMECH_NHIST):
  *   <name>_residual(z, x, u, p, h) -> (r, x_next, zg_next)   residual, and at the same iterate
  *                                                          the state update and next guess
  *   <name>_jacobian(z, x, u, p, h) -> dr/dz (dense, column-major), or for a large model its
@@ -62,14 +63,14 @@
 #ifndef DMECH_KEEP_RATE
 #define DMECH_KEEP_RATE 0.01   /* factors from an earlier step must contract the residual this much */
 #endif
-/* how many of the predictor's past errors are kept: the first guess extrapolates them with a
-   polynomial of degree up to DMECH_NHIST - 1 (see <name>_run_carry) */
-#define DMECH_NHIST 4
 #ifndef DMECH_EXTRAP_GAIN
 #define DMECH_EXTRAP_GAIN 0.5   /* a degree is used if it was this much better than the one below */
 #endif
+
+#include "dmech_abi.h"   /* DMECH_FN, the entry points' prototypes, failure codes, DMECH_NHIST */
+
 /* doubles of the state <name>_run_carry carries between calls (see there) */
-#define DMECH_CARRY (NZ * NZ + (DMECH_NHIST + 2) * NZ + 5)
+#define DMECH_CARRY DMECH_CARRY_SIZE(NZ)
 
 #ifndef casadi_real
 #define casadi_real double
@@ -81,24 +82,6 @@
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC optimize ("O3")   /* vectorise the small dense LU loops (the generated code needs no -O3) */
 #endif
-
-#ifdef DMECH_FN_run
-/* dmech defines DMECH_FN_<suffix> as <name>_<suffix> for every function used here: a model name
-   that is itself a macro (linux, unix, NULL) is then never expanded */
-#define DMECH_FN(suffix) DMECH_FN_##suffix
-#else
-#define DMECH_CAT_(a, b) a##_##b
-#define DMECH_CAT(a, b) DMECH_CAT_(a, b)
-#define DMECH_FN(suffix) DMECH_CAT(DMECH_NAME, suffix)
-#endif
-
-/* Failure codes, written as -code into NIT[k] of the failed step k (see <name>_run). */
-#define DMECH_NOT_CONVERGED 1    /* residual above tol after max_iter iterations */
-#define DMECH_SINGULAR 2         /* Newton matrix singular (zero or negligible pivot) */
-#define DMECH_NONFINITE_JAC 3    /* Newton matrix not finite */
-#define DMECH_NONFINITE_RES 4    /* residual not finite */
-#define DMECH_NONFINITE_STATE 5  /* next state (or invariants) not finite */
-#define DMECH_EVAL_ERROR 6       /* a generated function returned an error */
 
 typedef int (*dmech_fn)(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
                         int mem);
@@ -125,10 +108,6 @@ int DMECH_FN(residual_jacobian)(const casadi_real** arg, casadi_real** res, casa
                                 int mem);
 int DMECH_FN(residual_jacobian_work)(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
 #endif
-
-long long DMECH_FN(run)(long long n, const double* x0, const double* zg0, const double* U,
-                        const double* P, double h, double tol, long long max_iter, double* X,
-                        double* Z, double* R, double* INV, long long* NIT, double* TOL);
 
 /* Finite (not NaN, not +-Inf), decided on the bits: immune to -ffast-math / -ffinite-math-only. */
 static int dmech_finite(double x) {
@@ -273,10 +252,6 @@ static double dmech_measure(const double* r, const double* w) {
    <name>_run_every is <name>_run_carry evaluating the invariants only at the steps k = first,
    first + every, ... (INV rows of the other steps are left as they are): a run that keeps every
    every-th step skips the rest (for a double pendulum they are about half of a step). */
-long long DMECH_FN(run_every)(long long n, long long every, long long first, const double* x0,
-                              const double* zg0, const double* U, const double* P, double h, double tol,
-                              long long max_iter, double* X, double* Z, double* R, double* INV,
-                              long long* NIT, double* TOL, double* E);
 
 long long DMECH_FN(run_carry)(long long n, const double* x0, const double* zg0, const double* U,
                               const double* P, double h, double tol, long long max_iter, double* X,

@@ -1,0 +1,2 @@
+/* ${doc} (dense, column-major); 0 on success */
+int ${function}_eval(${params});
