@@ -177,7 +177,7 @@ def main():
             match = [r for r in rows_short if r[2] <= err]
             speed = f"   dmech {dt / min(r[1] for r in match):.0f}x faster at <= this error" if match else ""
             print(f"  {name:24s} time {dt * 1e3:9.2f} ms   max error {err:.2e}{speed}")
-    # -- P3: incommensurate delays (solve_rfde_general), issue 14.6 -------------------------------
+    # -- P3: incommensurate delays (solve_rfde_general) ----------------------------------------
     th, a = sp.Symbol("theta", real=True), sp.Symbol("a", real=True)
     p3 = LinearRFDE(A0=[[0]], delays=[(1, [[-a]]), (sp.sqrt(2), [[-sp.Rational(3, 10)]])], params=[a], name="bench_p3")
     a_star = solvers.stability_boundary(p3, a, (0.5, 1.5), method="pseudospectral")
@@ -204,7 +204,7 @@ def main():
             print(f"  {name:24s} time {dt * 1e3:9.2f} ms   max error {err:.2e}{speed}")
             if match:
                 summary.append(("P3 incommensurate delays", name, err, dt / min(r[1] for r in match)))
-    # -- per-call overhead of solve_rfde on a short history (issue 11.1) ----------------------------
+    # -- per-call overhead of solve_rfde on a short history -----------------------------------------
     import timeit
     p1, hist1 = problems()[0][1], problems()[0][3]
     solver = solvers.compile_rfde(p1)
@@ -212,7 +212,7 @@ def main():
     solvers.solve_rfde(p1, hist1, 1.0, 0.25, pa)
     t_call = min(timeit.repeat(lambda: solvers.solve_rfde(p1, hist1, 1.0, 0.25, pa), number=500, repeat=7)) / 500
     print(f"\nsolve_rfde per-call time, T = 1, h = 1/4 (4 steps), repeated history: {t_call * 1e6:.1f} us "
-          f"(issue 11.1 target <= 30 us); load: {open('/proc/loadavg').read().split()[0]}")
+          f"(target <= 30 us); load: {open('/proc/loadavg').read().split()[0]}")
     if summary:
         print("\nsummary (long runs): speed-up of dmech over jitcdde at equal or better accuracy")
         for title, name, err, ratio in summary:

@@ -10,7 +10,7 @@ The trajectories are compared to check that the loops solve the same equations.
 Run: ``python benchmarks/bench_euler_poincare.py [steps]``. Not a test.
 
 ``python benchmarks/bench_euler_poincare.py --maps`` (about 2 min under load) instead times how long group
-difference maps take to become usable (issue 13.6, target <= 1 s each on SO(3) and SE(3)): for each
+difference maps take to become usable (target <= 1 s each on SO(3) and SE(3)): for each
 case, in a fresh Python process (so no case inherits another's sympy caches) after ``import
 derive`` and building the model, the timer covers creating the map (``derive.group_map`` of a
 user-written tau, or ``derive.expmap``), for the ``g.inv().T`` case also the representation and
@@ -150,7 +150,7 @@ def main(steps: int = 20_000) -> None:
           f"numpy Newton loop {py['newton'][0] / tc:.0f}x")
 
 
-# -- group maps: time to a derived scheme (issue 13.6) ------------------------------------------------
+# -- group maps: time to a derived scheme ------------------------------------------------------------
 MAP_CASES = {
     "rodrigues_sinc": "SO(3) user map: Rodrigues exp with sp.sinc (removable singularity), heavy top",
     "rodrigues": "SO(3) user map: textbook Rodrigues sin(t)/t, (1-cos t)/t^2, heavy top",

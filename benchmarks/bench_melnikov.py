@@ -40,7 +40,7 @@ def main():
         print(f"  M^{z.m}/{z.l} from (l, m) incl. locating the resonance: {1e3 * t_sub_lm:.1f} ms")
         print(f"  resonance scan l, m <= 20: {len(res)} resonances in {t_scan:.2f} s (target < 10 s)")
         print(f"  T(alpha) for 1000 orbits (800 RK8 steps each, compiled): {t_T:.3f} s = {1e3 * t_T / 1000:.3f} ms/orbit")
-        # the homoclinic / heteroclinic Melnikov function (issue 14.2), against the G&H 4.5 closed forms
+        # the homoclinic / heteroclinic Melnikov function, against the G&H 4.5 closed forms
         g, d, w = (float(ex.params[s]) for s in ex.model.params)
         direction = None if name == "duffing_well" else (0, 1)
         t_h, hm = best(lambda: A.homoclinic(direction=direction), 3)

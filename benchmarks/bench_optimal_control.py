@@ -1,7 +1,7 @@
 """Benchmark: dmech's DMOC against CasADi Opti direct collocation on Kelly's cart-pole swing-up.
 
 Run ``python benchmarks/bench_optimal_control.py --quick`` (not a test; <= 5 minutes idle) for
-the equal-accuracy comparison of issue 12.3, without ``--quick`` for the full sweeps (midpoint,
+the equal-accuracy comparison, without ``--quick`` for the full sweeps (midpoint,
 gauss2, gauss3, Hermite–Simpson, Legendre-3) and the Ipopt-iteration table, ``--codegen`` for the
 compiled NLP. The problem (Kelly, SIAM Review 59(4) 2017: cart 1 kg, pole 0.3 kg, l = 0.5 m,
 g = 9.81, T = 2 s, d = 1 m, |u| <= 20 N, |x| <= 2 m, minimise the integral of u^2) is solved with
@@ -342,7 +342,7 @@ def equal_accuracy(repeats: int = 3, quick: bool = False) -> dict:
             reach[name].append(rs[stays[0]] if stays else None)
         cells = [f"{r['ipopt_cpu']:.4f} s (N={r['N']})" if r else "-" for r in reach[name]]
         print(f"{name:<32} " + " ".join(f"{c:>18}" for c in cells))
-    print("\ntarget (issue 12.3): dmech gauss2/gauss3 reaches the error in <= 0.5x the time of the faster Opti "
+    print("\ntarget: dmech gauss2/gauss3 reaches the error in <= 0.5x the time of the faster Opti "
           "transcription, same run")
     for i, tgt in enumerate(TARGETS[1:], start=1):
         def best(names, key):

@@ -1,4 +1,4 @@
-"""Scale benchmarks (issue 11): call overhead, batches on 1 and 2 cores, a sweep on a 2-worker
+"""Scale benchmarks: call overhead, batches on 1 and 2 cores, a sweep on a 2-worker
 Dask LocalCluster against 1 worker, and how cost grows with the number of trajectories.
 
 Everything is measured side by side in one run; `uptime` is printed before and after because the
@@ -84,7 +84,7 @@ def call_overhead(sim, params):
     return total, read, c_work, per_step
 
 
-OLD_COMMIT = "af68117"   # main when issue 11 was filed: its serial run_batch is the issue's "today"
+OLD_COMMIT = "af68117"   # main before the batch rework: its serial run_batch is the baseline
 
 
 def old_serial(B, N, seed):
@@ -228,7 +228,7 @@ def main() -> None:
     old = old_serial(nser, N, seed=0)
     if old is not None:
         wo, co = old["wall"] * B / nser, old["cpu"] * B / nser
-        rows.append((f"serial run_batch at {OLD_COMMIT} (when issue 11 was filed)", wo, co))
+        rows.append((f"serial run_batch at {OLD_COMMIT} (before the batch rework)", wo, co))
     print(f"(2) {B} trajectories x {N} steps" + (f" (serial loops timed on {nser} and scaled)" if nser < B else "") + ":")
     print(f"    {'':50s} {'wall s':>8s} {'cpu s':>8s} {'cores used':>10s} {'us/traj':>8s}")
     for name, w, c in rows:

@@ -90,7 +90,12 @@ class StepFunctions:
         """The generated functions the C backend compiles (and the driver calls)."""
         jac = list(self.jacobian_parts) or [self.c_jacobian or self.jacobian]
         first = [self.residual_jacobian] if self.fuse_first else []
-        return [self.newton_residual, *first, *jac, self.invariants, self.init]
+        functions = [self.newton_residual, *first, *jac, self.invariants, self.init]
+        for f in functions:   # the driver reads dense vectors (generated C writes nonzeros only)
+            sparse = [f.name_out(i) for i in range(f.n_out()) if not f.sparsity_out(i).is_dense()]
+            if sparse:
+                raise AssertionError(f"{f.name()}: outputs {sparse} are not dense (internal error)")
+        return functions
 
     # The VM's Jacobian and Newton step are built when first used: the C backend compiles its
     # own (c_jacobian / the blocks) and never needs them, and for a 20-link Gauss rule their CSE
@@ -285,7 +290,7 @@ def _node_structured(eqs: DiscreteEquations, env: dict, args: list, names: list)
     # the outer algebra as SX functions of (z, x, u, p, h) and the node values w; called from an
     # MX graph, so each node function stays one call of generated code (an SX function called
     # with SX arguments would be inlined again, which is what made this no smaller before)
-    outer = ca.Function(f"{name}_outer", [*args, Wu], ca.cse([R, x_next, warm]))
+    outer = ca.Function(f"{name}_outer", [*args, Wu], ca.cse([ca.densify(e) for e in (R, x_next, warm)]))
     node_args = ca.Function(f"{name}_node_args", args, [a for _, a, _ in sites])
     # per node c: dR/dw_c and da_c/dz, sparse (constant coefficients times h powers)
     used_sites = [(k, sig, a) for k, (sig, a, _) in enumerate(sites) if groups[sig]]

@@ -68,7 +68,10 @@ class Translator:
         exprs = [sp.sympify(e) for e in no_strings(list(exprs), "an expression to compile")]   # no code
         self._scan(exprs)
         out = [self.sx(e) for e in exprs]
-        return ca.vertcat(*out) if out else ca.SX(0, 1)
+        # dense: a named function's value that is identically zero (a degenerate Lagrangian's
+        # dL/dv_i) is a structural zero after substitution, and generated C writes only the
+        # nonzeros of an output, packed, where the driver reads one entry per row
+        return ca.densify(ca.vertcat(*out)) if out else ca.SX(0, 1)
 
     # -- internals -----------------------------------------------------------------------------
     def _scan(self, exprs):

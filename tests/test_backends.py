@@ -203,3 +203,21 @@ def test_restart_from_a_state_continues_the_trajectory():
     assert np.abs(rest["q"] - full["q"][k:]).max() < 1e-11
     with pytest.raises(ValueError, match=r"state0 must give exactly the state blocks \['q', 'p'\]"):
         sim.run(state0={"q": [0, 0]}, h=0.01, steps=10, params=ex.params)
+
+
+def test_identically_zero_legendre_entries_keep_their_rows_in_c():
+    """A degenerate L whose dL/dv_i is identically zero for some i in the middle of q (three LC
+    loops: the capacitor branches' currents do not enter L): the compiled backend starts from the
+    same p_0 and steps the same states as the VM. Generated C writes only the nonzeros of an
+    output; with structural zeros in p_0 they were packed to the front (p_0[2] held l3 v0[4])."""
+    from tests.test_derive_dirac_energy import lc_ladder_three_loops
+    ex = lc_ladder_three_loops()
+    q0 = np.array([0.0, 1.0, 0.0, -0.5, 0.0, 0.3, 0.0, 0.0])
+    v0 = np.array([0.2, 0.2, 0.0, 0.0, -0.1, -0.1, 0.2, 0.1])
+    eqs = derive.lagrange_dirac(ex.model, "midpoint", "+")
+    run = dict(q0=q0, v0=v0, h=0.01, steps=20, params=ex.params)
+    c, vm = (solvers.compile(eqs, backend=b).run(**run) for b in ("c", "vm"))
+    l1, l2, l3 = (ex.params[s] for s in ex.model.params[:3])
+    np.testing.assert_array_equal(c["p"][0], [l1 * v0[0], 0, l2 * v0[2], 0, l3 * v0[4], 0, 0, 0])
+    np.testing.assert_allclose(c["q"], vm["q"], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(c["p"], vm["p"], rtol=0, atol=1e-13)

@@ -1,4 +1,4 @@
-"""Guesses and continuation (issue 16.2-16.4): a 'simulate' guess with Simulator.run's stepping
+"""Guesses and continuation: a 'simulate' guess with Simulator.run's stepping
 rules, warm starts from a previous solution, mesh refinement with the observed order reported."""
 from __future__ import annotations
 

@@ -364,12 +364,12 @@ def test_store_every_keeps_every_kth_step_exactly(tiny_c):
 def test_store_every_invariants_across_chunks_that_do_not_align(tiny_c, monkeypatch):
     """The driver evaluates the invariants at the kept steps only (<name>_run_every, phase
     (-g) % k at a chunk starting at step g): chunks of 7 steps against k = 10 keep them exact."""
-    import dmech.solvers._simulate as S
+    import dmech.solvers._kernel as K
 
     args = dict(q0=[1.0], v0=[0.0], h=0.01, steps=700, params={"c": 1.0})
     full = tiny_c.run(**args)
-    monkeypatch.setattr(S, "_FIRST_CHUNK", 7)
-    monkeypatch.setattr(S, "_CHUNK_SECONDS", 0.0)      # every chunk as short as allowed (64 steps)
+    monkeypatch.setattr(K, "FIRST_CHUNK", 7)
+    monkeypatch.setattr(K, "CHUNK_SECONDS", 0.0)      # every chunk as short as allowed (64 steps)
     thin = tiny_c.run(**args, store_every=10)
     np.testing.assert_array_equal(thin["q"], full["q"][::10])
     np.testing.assert_array_equal(thin.invariants["energy"], full.invariants["energy"][::10])
@@ -415,7 +415,7 @@ def test_build_folder_of_a_killed_compile_is_cleaned_up(tmp_path):
     import sys
     import time
 
-    script = ("import sympy as sp, derive, solvers\n"
+    script = ("import sympy as sp\nfrom dmech import derive, solvers\n"
               "q, v = derive.coordinates('x')\n"
               "c = sp.Symbol('c', positive=True)\n"
               "m = derive.Model(q, v, lagrangian=v[0]**2/2 - c*sp.cos(q[0])*q[0]**2, params=[c], name='rel_killed')\n"

@@ -293,7 +293,7 @@ def test_initial_states_are_computed_in_c_for_runs_and_batches(dp, sims, monkeyp
         raise AssertionError("the initial state was computed in Python")
 
     monkeypatch.setattr(sim, "init", refuse)
-    monkeypatch.setattr(sim, "_init_c", refuse)
+    monkeypatch.setattr(sim.kernel, "init_values", refuse)
     one = sim.run(q0=[1.0, 0.5], v0=[0.0, 0.0], h=H, steps=STEPS, params=ex.params)
     batch = sim.run_batch(q0=[[1.0, 0.5], [0.3, -0.2]], v0=[0.0, 0.0], h=H, steps=STEPS, params=ex.params)
     assert np.array_equal(batch["q"][0], one["q"]) and np.array_equal(batch["p"][0], one["p"])

@@ -315,7 +315,7 @@ def test_bad_t0_and_missing_time_for_discrete_lagrangian():
     ex = derive.models.driven_pendulum()
     sim = solvers.compile(derive.euler_lagrange(ex.model), backend="vm")
     for bad in (float("nan"), float("inf"), "0", [0.0, 1.0]):
-        with pytest.raises(ValueError, match="t0 must be a finite real start time"):
+        with pytest.raises(ValueError, match=r"t0 \(the start time\) must be a finite real number"):
             sim.run(q0=[0.1], v0=[0.0], h=0.1, steps=2, params=ex.params, t0=bad)
     q1 = (sp.Symbol("theta_next"),)
     with pytest.raises(derive.ModelError, match="start time t="):
