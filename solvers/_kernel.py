@@ -9,6 +9,7 @@ kernel runs from many threads at once (each ctypes call releases the GIL).
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import os
 import threading
@@ -69,6 +70,17 @@ class RunResult:
     reason: str = ""       # "tol", "nonfinite", "singular" or "code<n>" (the driver's failure code n)
     residual: float = math.nan   # the failed step's residual and the tolerance applied to it
     tol: float = math.nan
+
+    def marked(self) -> "RunResult":
+        """This result with the failed step's invariants as NaN (not computed: the C driver stops
+        before evaluating them, and the VM's values at an unconverged iterate mean nothing either).
+        The failed step's state and unknowns stay the last Newton iterate, its residual says how
+        far that is from a solution."""
+        if self.fail < 0 or not len(self.INV):
+            return self
+        INV = np.array(self.INV, dtype=float)
+        INV[-1] = np.nan
+        return dataclasses.replace(self, INV=INV)
 
 
 def first_bad(X1: np.ndarray, Z: np.ndarray, R: np.ndarray) -> int:

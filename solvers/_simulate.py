@@ -241,6 +241,7 @@ class Simulator:
         tic = time.perf_counter()
         with progress_bar(steps, verbose=verbose, desc=self.eqs.name, unit="step") as bar:
             out = (self.kernel or self.vm).run_chunks(x0, zg0, U, p, h, steps, k, bar)
+        out = out.marked()
         traj = self.layout.trajectory(out, p, h, k, time.perf_counter() - tic, t0, self.tol, self.backend)
         if out.fail >= 0:
             raise self._failure(out, traj, h, t0)
@@ -325,6 +326,7 @@ class Simulator:
         f1 = rc + 1
         out = RunResult(X[:f1 + 1], Z[:f1], R[:f1], INV[:f1], U[:f1],
                         {"newton_iterations": NIT[:f1], "tolerance": TOL[:f1]}, rc, reason, float(R[rc]), float(TOL[rc]))
+        out = out.marked()
         raise self._failure(out, self.layout.trajectory(out, p, h, 1, wall, t0, self.tol, self.backend), h, t0)
 
     def _failure(self, out: RunResult, traj: Trajectory, h: float, t0: float = 0.0) -> SolverError:

@@ -147,3 +147,21 @@ def test_untranslatable_function():
 def test_compile_rejects_non_equations():
     with pytest.raises(TypeError, match="takes DiscreteEquations"):
         solvers.compile(derive.models.pendulum().model)
+
+
+@pytest.mark.parametrize("steps", [50, 5000])    # the packed short run and the chunked loop
+@pytest.mark.parametrize("backend", ["c", "vm"])
+def test_failed_step_invariants_are_marked_not_computed(backend, steps):
+    """L = x^2 xdot^2 / 2 - x^2 / 2 from x = 1 moving towards the singular Legendre map at x = 0:
+    Newton fails at step 4. The failed step's invariants were 0 (or uninitialised memory) in C and
+    the energy of an unconverged iterate in the VM; both are NaN now, the steps before it are
+    unchanged and finite."""
+    q, v = derive.coordinates("x")
+    model = derive.Model(q, v, lagrangian=q[0]**2 * v[0]**2 / 2 - q[0]**2 / 2, name="sing_mid")
+    sim = solvers.compile(derive.euler_lagrange(model, "midpoint"), backend=backend)
+    with pytest.raises(solvers.SolverError) as info:
+        sim.run(q0=[1.0], v0=[-1.0], h=0.1, steps=steps)
+    tr = info.value.trajectory
+    E = np.ravel(tr.invariants["energy"])
+    assert info.value.step == 4 and np.isnan(E[-1]) and np.isfinite(E[:-1]).all()
+    assert tr.residual[-1] > 1e-12 and np.isfinite(tr["q"]).all()
