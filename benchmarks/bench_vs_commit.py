@@ -3,7 +3,7 @@
 ``python benchmarks/bench_vs_commit.py COMMIT [--rounds 5]`` checks ``COMMIT`` out into a
 temporary git worktree and times the same workload in fresh processes of each checkout,
 alternating (before, this, before, this, ...) so that machine load affects both alike; it prints
-the median of each and the ratio this/before. Written for the restructure of the numeric layer
+the median of each, the ratio of the medians and the ratio of the minima. Written for the restructure of the numeric layer
 (the code before it is imported as top-level ``derive``/``solvers``, after it as ``dmech``).
 Not a test.
 """
@@ -93,13 +93,15 @@ def main() -> None:
                 results["this"].append(run(ROOT, str(Path(tmp) / "cache-this"), False))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
-    print(f"{a.commit} (before) vs this checkout: median of {a.rounds} fresh processes each, alternating")
-    print(f"{'':34s} {'before':>10s} {'this':>10s} {'this/before':>12s}")
+    # the median says what a typical run costs, the minimum what the code costs with the least
+    # interference from the machine (this VM's neighbours move single runs by +-30 %)
+    print(f"{a.commit} (before) vs this checkout: {a.rounds} fresh processes each, alternating")
+    print(f"{'':34s} {'before':>10s} {'this':>10s} {'median ratio':>13s} {'min ratio':>10s}")
     for key in results["this"][0]:
-        b = statistics.median(r[key] for r in results["before"])
-        t = statistics.median(r[key] for r in results["this"])
-        print(f"{key:34s} {b:10.3f} {t:10.3f} {t / b:12.3f}")
-
+        b = [r[key] for r in results["before"]]
+        t = [r[key] for r in results["this"]]
+        print(f"{key:34s} {statistics.median(b):10.3f} {statistics.median(t):10.3f} "
+              f"{statistics.median(t) / statistics.median(b):13.3f} {min(t) / min(b):10.3f}")
 
 if __name__ == "__main__":
     main()
