@@ -7,6 +7,12 @@ solve per point for a trajectory problem, one call per point for a callable) and
 numpy arrays with a leading member axis plus each member's status and error message; the chunks
 are concatenated in order and reshaped to the grid. A failing member is recorded, never raised.
 
+An interrupt (SIGINT: Ctrl-C, a notebook's "interrupt kernel") ends the study: unfinished tasks are
+cancelled, the worker processes are stopped, and :class:`SweepInterrupted` (a KeyboardInterrupt)
+carries the Dataset of the members that finished. ``timeout=`` bounds each member of a problem or
+callable sweep: the member runs in a worker process whose alarm signal ends it (recorded as an
+error "timed out"); the caller's own signal handlers are never touched.
+
 On Dask the target is sent to each worker once (``client.scatter(..., broadcast=True)``); a
 compiled simulator pickles as its equations' content hash and re-opens the library from the
 cache on the worker (see docs/scaling.md), so nothing is compiled per task.
@@ -14,19 +20,21 @@ cache on the worker (see docs/scaling.md), so nothing is compiled per task.
 from __future__ import annotations
 
 import math
+import multiprocessing
 import re
+import signal
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from ._batch import default_threads
-from ._progress import logger, progress_bar
+from ._progress import logger, optional_import, progress_bar
 from ._simulate import Simulator
 from ._trajectory import Trajectory, trajectory_table
-from .ocp import TrajectoryProblem
+from .ocp import SolveInterrupted, TrajectoryProblem
 
-__all__ = ["sweep", "SweepSpec"]
+__all__ = ["sweep", "SweepSpec", "SweepInterrupted"]
 
 _KEY = re.compile(r"^(?P<base>[^\[\]]+)(\[(?P<idx>\d+)\])?$")
 
@@ -40,11 +48,31 @@ class SweepSpec:
     fixed: dict                    # the other arguments (h=, steps=, q0=, params=, ...)
     reduce: Callable | None
     continuation: bool = False     # warm-start each member from the one before (problems)
+    timeout: float | None = None   # seconds per member (problems and callables, in worker processes)
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep ended by an interrupt (SIGINT). ``dataset`` holds every member: those that
+    finished with their results, the others with the error ``"interrupted: not run"`` (or not
+    finished). A ``KeyboardInterrupt``, so an interrupted study stops like any other code."""
+
+    def __init__(self, msg: str, dataset=None):
+        super().__init__(msg)
+        self.dataset = dataset
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.dataset))
+
+
+class _MemberTimeout(BaseException):
+    """Raised by the alarm in a worker process when a member runs past ``timeout`` (a
+    BaseException, so a target's own ``except Exception`` does not swallow it)."""
 
 
 def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None, client=None,
           chunk_size: int | None = None, reduce: Callable | None = None, continuation: str | None = None,
-          verbose: bool = False, workers: int | None = None, progress: bool | None = None, **fixed):
+          verbose: bool = False, workers: int | None = None, progress: bool | None = None,
+          timeout: float | None = None, **fixed):
     """Run ``target`` over a grid or a list of points and gather the results in a Dataset.
 
     Parameters
@@ -84,6 +112,12 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         function defined inside another) runs in this process. Continuation chains stay in
         order, one chain per task. Simulators always run as compiled batches on every core.
         Starting the processes takes seconds (imports): for a few cheap points use 1.
+    timeout : float, optional
+        Trajectory problems and callables, embedded engine: seconds each member may take. Each
+        member then runs in a worker process (even with ``workers=1``; the target must pickle),
+        whose alarm ends a member that runs longer: its ``error`` is ``"timed out after T s"`` and
+        the study goes on. A member stuck in compiled code that never returns to Python is ended
+        only when it returns (Ipopt returns to Python at every iteration).
     **fixed
         The target's other arguments: for a simulator ``h=, steps=, params=, q0=, v0=, u=``...,
         for a problem ``params=, guess=, u=``, for a callable its keywords. Fixed initial data
@@ -101,6 +135,12 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         the first member in grid order that returned it; every other member without an error gets
         NaN there and the error ``"inconsistent result: ..."`` naming the key and both shapes.
         Save with ``ds.to_netcdf(path, engine="h5netcdf")``.
+
+    Raises
+    ------
+    SweepInterrupted
+        On SIGINT (Ctrl-C, a notebook's interrupt): the study ends at once (worker processes are
+        stopped) and the exception's ``dataset`` holds the members that finished.
     """
     if progress is not None:   # the older spelling
         import warnings
@@ -108,6 +148,7 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         warnings.warn("sweep(progress=...) is now verbose=...", DeprecationWarning, stacklevel=2)
         verbose = verbose or bool(progress)
     progress = bool(verbose)
+    optional_import("xarray", "solvers.sweep")   # the result is a Dataset: say so before running anything
     kind = _kind(target)
     shape, dims, coords, values = _points(grid, points)
     keys = tuple(values)
@@ -116,12 +157,23 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
             raise ValueError("continuation= warm-starts trajectory problems; the target is a " + kind)
         if grid is None or str(continuation) not in dims:
             raise ValueError(f"continuation={continuation!r} must be one of the grid's names {list(dims)}")
+    if timeout is not None:
+        if kind == "simulator":
+            raise ValueError("timeout= bounds the members of trajectory-problem and callable sweeps; a simulator's "
+                             "members run together in one compiled batch (bound its steps instead)")
+        if client is not None:
+            raise ValueError("timeout= is for the embedded engine (worker processes); on a Dask cluster "
+                             "use the cluster's own limits")
+        if isinstance(timeout, bool) or not isinstance(timeout, (int, float, np.integer, np.floating)) \
+                or not 0 < float(timeout) < math.inf:
+            raise ValueError(f"timeout must be a positive finite number of seconds, got {timeout!r}")
+        timeout = float(timeout)
     if reduce is not None and kind != "simulator":
         raise ValueError("reduce= applies to simulator sweeps; a callable can return what it wants to keep")
     fixed = dict(fixed)
     if isinstance(fixed.get("params"), Mapping):  # names, not Symbols, travel to the workers
         fixed["params"] = _by_name(fixed["params"], "params")
-    spec = SweepSpec(kind, keys, fixed, reduce, continuation is not None)
+    spec = SweepSpec(kind, keys, fixed, reduce, continuation is not None, timeout)
     _check_keys(target, spec)
     _check_values(spec, values)
     M = int(np.prod(shape))
@@ -134,11 +186,26 @@ def sweep(target, grid: Mapping | None = None, *, points: Mapping | None = None,
         workers = default_threads()
     tasks = _chunks(order, M, spec, int(workers), chunk_size, shape, dims, continuation)
     payloads = [{k: v[idx] for k, v in values.items()} for idx in tasks]
-    if client is None:
-        results = _run_embedded(target, spec, payloads, progress, workers)
-    else:
-        results = _run_dask(client, target, spec, payloads, progress)
+    results = [None] * len(payloads)
+    try:
+        if client is None:
+            _run_embedded(target, spec, payloads, progress, workers, results)
+        else:
+            _run_dask(client, target, spec, payloads, progress, results)
+    except KeyboardInterrupt as e:
+        done = sum(r is not None for r in results)
+        partial = [r if r is not None else _status_record(len(next(iter(p.values()))), "interrupted: not run")
+                   for r, p in zip(results, payloads)]
+        ds = _gather(partial, tasks, M, shape, dims, coords, values, grid is None)
+        raise SweepInterrupted(f"sweep interrupted ({type(e).__name__}): {done} of {len(payloads)} tasks finished; "
+                               "their members are in this exception's .dataset, the others have the error "
+                               "'interrupted: not run'", ds) from e
     return _gather(results, tasks, M, shape, dims, coords, values, grid is None)
+
+
+def _status_record(n: int, error: str) -> dict:
+    """The record of a task none of whose ``n`` members produced a result."""
+    return {"__status__": (np.full(n, -1, dtype=np.int64), np.full(n, error))}
 
 
 # -- points ----------------------------------------------------------------------------------------
@@ -287,24 +354,31 @@ def _chunks(order, M, spec, workers, chunk_size, shape, dims, continuation) -> l
 
 # -- engines ---------------------------------------------------------------------------------------
 
-def _run_embedded(target, spec, payloads, progress, workers):
+def _run_embedded(target, spec, payloads, progress, workers, out):
     """This machine: a simulator's chunks are compiled batches on every core (threads); a
     problem's or a callable's chunks go to ``workers`` spawned processes, which each receive
-    the pickled target once."""
+    the pickled target once (always with ``timeout=``: its alarm lives in the workers). Fills
+    ``out`` (one record per task) as tasks finish."""
     with progress_bar(len(payloads), verbose=progress, desc="sweep", unit="task") as bar:
-        if spec.kind != "simulator" and workers > 1 and len(payloads) > 1:
+        if spec.kind != "simulator" and ((workers > 1 and len(payloads) > 1) or spec.timeout is not None):
             blob = _pickled(target)
             if blob is not None:
-                return _run_processes(blob, spec, payloads, min(workers, len(payloads)), bar)
-        out = []
-        for p in payloads:
-            out.append(run_chunk(target, spec, p, default_threads()))
+                return _run_processes(blob, spec, payloads, min(workers, len(payloads)), bar, out)
+            if spec.timeout is not None:
+                raise TypeError(f"sweep(timeout=...) runs each member in a worker process, so the target must pickle; "
+                                f"{type(target).__name__} does not (e.g. a function defined inside another): define "
+                                "it at module level, or leave timeout out")
+        for i, p in enumerate(payloads):
+            try:
+                out[i] = run_chunk(target, spec, p, default_threads())
+            except _ChunkInterrupted as e:
+                out[i] = e.record
+                raise (e.__cause__ or KeyboardInterrupt("sweep interrupted")) from None   # the original interrupt
             bar.update(1)
-        return out
 
 
 def _pickled(target) -> bytes | None:
-    import pickle
+    import pickle   # (imported here: only the process engine needs it)
 
     try:
         return pickle.dumps(target)
@@ -319,18 +393,16 @@ _SPAWN_HINT = (" (the worker processes are spawned and import the main module: a
                "sweep() must guard its top level with `if __name__ == '__main__':`; or pass workers=1)")
 
 
-def _run_processes(blob: bytes, spec, payloads, workers: int, bar):
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+def _run_processes(blob: bytes, spec, payloads, workers: int, bar, out):
+    from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    out = [None] * len(payloads)
+    before = {p.pid for p in multiprocessing.active_children()}
     # spawn, not fork: CasADi's and the compile cache's threads and locks do not survive a fork
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init, initargs=(blob,)) as pool:
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(blob,))
+    try:
         futures = {pool.submit(_worker_chunk, spec, p): i for i, p in enumerate(payloads)}
-        from concurrent.futures import as_completed
-
         for f in as_completed(futures):
             i = futures[f]
             try:
@@ -340,14 +412,23 @@ def _run_processes(blob: bytes, spec, payloads, workers: int, bar):
                 why = _message(e)
                 if isinstance(e, BrokenProcessPool):
                     why += _SPAWN_HINT
-                out[i] = {"__status__": (np.full(n, -1, dtype=np.int64), np.full(n, f"task failed: {why}"))}
+                out[i] = _status_record(n, f"task failed: {why}")
             bar.update(1)
+    except BaseException:
+        # an interrupt: leave at once. shutdown(wait=True) would wait for the running members (a
+        # hanging one for ever); cancel the rest and stop this pool's processes (the children
+        # started since the pool was made: the executor has no public way to name them)
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in multiprocessing.active_children():
+            if proc.pid not in before:
+                proc.terminate()
+        raise
+    pool.shutdown(wait=True)
     if all(r is not None and len(r) == 1 and _SPAWN_HINT in str(r["__status__"][1][0]) for r in out):
         import warnings
 
         warnings.warn("sweep: every task failed because its worker process died" + _SPAWN_HINT,
                       RuntimeWarning, stacklevel=4)
-    return out
 
 
 _WORKER_TARGET = None   # the unpickled target of a sweep's worker process (one per process)
@@ -364,7 +445,7 @@ def _worker_chunk(spec, payload):
     return run_chunk(_WORKER_TARGET, spec, payload, 1)
 
 
-def _run_dask(client, target, spec, payloads, progress):
+def _run_dask(client, target, spec, payloads, progress, out):
     try:
         [shared] = client.scatter([target], broadcast=True, hash=False)
     except Exception as e:  # the target (or something it holds) does not pickle
@@ -376,14 +457,15 @@ def _run_dask(client, target, spec, payloads, progress):
         from distributed import progress as dask_progress
 
         dask_progress(futures)
-    out = []
-    for f, p in zip(futures, payloads):
-        try:
-            out.append(f.result())
-        except Exception as e:  # the task itself died (worker lost, unpicklable result, ...)
-            n = len(next(iter(p.values())))
-            out.append({"__status__": (np.full(n, -1, dtype=np.int64), np.full(n, f"task failed: {_message(e)}"))})
-    return out
+    try:
+        for i, (f, p) in enumerate(zip(futures, payloads)):
+            try:
+                out[i] = f.result()
+            except Exception as e:  # the task itself died (worker lost, unpicklable result, ...)
+                out[i] = _status_record(len(next(iter(p.values()))), f"task failed: {_message(e)}")
+    except BaseException:   # an interrupt: the cluster stops the tasks not finished
+        client.cancel([f for f, r in zip(futures, out) if r is None])
+        raise
 
 
 def _task(target, spec, payload):
@@ -482,6 +564,7 @@ def _pointwise_chunk(target, spec, payload, n):
     previous = None
     for b in range(n):
         point = {k: _scalar(v[b]) for k, v in payload.items()}
+        alarm = _Alarm(spec.timeout)
         try:
             if spec.kind == "problem":
                 fixed = dict(spec.fixed)
@@ -493,13 +576,60 @@ def _pointwise_chunk(target, spec, payload, n):
                 results.append(_solution_record(sol))
             else:
                 results.append(_callable_record(target(**spec.fixed, **point)))
+        except (_MemberTimeout, SolveInterrupted) as e:
+            if not alarm.fired:   # a real interrupt: it ends the study, keeping the members done
+                raise _ChunkInterrupted(_partial(results, status, n)) from e
+            results.append(None)
+            status[1][b] = f"timed out after {spec.timeout:g} s"
+            previous = None       # a continuation restarts from its own guess
         except Exception as e:
             results.append(None)
             status[1][b] = _message(e)
             sol = getattr(e, "solution", None)
             if spec.kind == "problem" and sol is not None:
                 results[-1] = _solution_record(sol)
+        except KeyboardInterrupt as e:
+            raise _ChunkInterrupted(_partial(results, status, n)) from e
+        finally:
+            alarm.cancel()
     return _stack_members(results, status)
+
+
+class _ChunkInterrupted(KeyboardInterrupt):
+    """An interrupt inside a task, carrying the record of the members it finished."""
+
+    def __init__(self, record: dict):
+        super().__init__("interrupted")
+        self.record = record
+
+
+def _partial(results: list, status, n: int) -> dict:
+    """The record of a task interrupted after ``len(results)`` of its ``n`` members."""
+    done = len(results)
+    status[1][done:] = "interrupted: not run"
+    return _stack_members(results + [None] * (n - done), status)
+
+
+class _Alarm:
+    """A one-shot SIGALRM after ``seconds`` that raises :class:`_MemberTimeout`, in a sweep's worker
+    process only (``seconds=None``: nothing). Ipopt's interrupt check turns it into a
+    ``SolveInterrupted``; ``fired`` tells either from a real interrupt."""
+
+    def __init__(self, seconds: float | None):
+        self.fired = False
+        self.seconds = seconds
+        if seconds is not None:
+            self.previous = signal.signal(signal.SIGALRM, self._ring)
+            signal.setitimer(signal.ITIMER_REAL, seconds)
+
+    def _ring(self, signum, frame):
+        self.fired = True
+        raise _MemberTimeout()
+
+    def cancel(self) -> None:
+        if self.seconds is not None:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self.previous)
 
 
 def _scalar(v):
@@ -587,7 +717,7 @@ def _stack_members(records: Sequence[dict | None], status) -> dict:
 # -- gathering -------------------------------------------------------------------------------------
 
 def _gather(results, tasks, M, shape, dims, coords, values, is_points):
-    import xarray as xr
+    xr = optional_import("xarray", "solvers.sweep")
 
     order = np.concatenate(tasks)
     inverse = np.empty(M, dtype=np.int64)

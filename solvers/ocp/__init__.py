@@ -19,7 +19,7 @@ A user-defined transcription subclasses :class:`Transcription` and is passed as
 """
 from ._lqr import LQRTracker, riccati, tracking_lqr
 from ._galerkin import GALERKIN_RULES, GalerkinDMOC, galerkin_equations
-from ._nlp import NLP, NLPBuilder, SolveResult
+from ._nlp import NLP, NLPBuilder, SolveInterrupted, SolveResult
 from ._problem import DEFAULT_IPOPT_OPTIONS, TRANSCRIPTIONS, TrajectoryProblem
 from ._reference import CollocationReference, collocation_matrices, collocation_reference
 from ._result import OptimalControlSolution, OptimizationError
@@ -29,6 +29,6 @@ from ._transcription import (Outputs, PositionDMOC, StateUnknowns, Transcription
 
 __all__ = ["tracking_lqr", "LQRTracker", "riccati", "TrajectoryProblem", "OptimalControlSolution", "OptimizationError", "DEFAULT_IPOPT_OPTIONS",
            "TRANSCRIPTIONS", "Transcription", "GalerkinDMOC", "galerkin_equations", "GALERKIN_RULES", "WaistTranscription", "PositionDMOC", "StateUnknowns", "Outputs",
-           "ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "NLPBuilder", "NLP", "SolveResult",
+           "ProblemSpec", "StepSymbols", "WaistStructure", "waist_structure", "NLPBuilder", "NLP", "SolveResult", "SolveInterrupted",
            "residual_and_update",
            "collocation_reference", "CollocationReference", "collocation_matrices"]

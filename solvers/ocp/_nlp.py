@@ -19,7 +19,7 @@ import numpy as np
 from dmech.solvers._cache import BoundedCache
 from dmech.solvers.native._codegen import build_library
 
-__all__ = ["NLPBuilder", "NLP", "SolveResult"]
+__all__ = ["NLPBuilder", "NLP", "SolveResult", "SolveInterrupted"]
 
 #: Flags for the compiled NLP's functions (backend="c"), each its own translation unit.
 NLP_UNIT_FLAGS = ("-O1", "-fira-region=one")
@@ -36,6 +36,25 @@ IPOPT_BOUND_RELAX_FACTOR = 1e-8
 #: Ipopt's return statuses by the level they reach: "optimal" (the convergence tests at ``tol``,
 #: ``constr_viol_tol``, ...) and "acceptable" (the looser ``acceptable_*`` tests).
 LEVELS = {"Solve_Succeeded": "optimal", "Solved_To_Acceptable_Level": "acceptable"}
+
+#: Ipopt's status when something outside it raised during the solve. dmech's NLPs call no Python
+#: code from Ipopt, so it is CasADi's interrupt check meeting a signal: Ctrl-C, a notebook's
+#: "interrupt kernel" (SIGINT), or an alarm (sweep(timeout=)).
+INTERRUPTED = "NonIpopt_Exception_Thrown"
+
+
+class SolveInterrupted(KeyboardInterrupt):
+    """An Ipopt solve was interrupted (SIGINT: Ctrl-C or a notebook's interrupt). A
+    ``KeyboardInterrupt``, so it ends what called the solve (a refinement, a sweep) instead of
+    being recorded as a failed optimisation; ``iterations`` is how far Ipopt had got."""
+
+    def __init__(self, msg: str = "the solve was interrupted", iterations: int = 0):
+        super().__init__(msg)
+        self.iterations = iterations
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.iterations))
+
 
 #: Largest equality-constraint Jacobian (rows x free variables) whose rank a failed solve checks
 #: (a dense SVD: about a second at this size).
@@ -291,6 +310,10 @@ class NLP:
             res = solver(**args)
             solve_time = time.perf_counter() - t0
             stats = dict(solver.stats())
+        if stats.get("return_status") == INTERRUPTED:
+            raise SolveInterrupted(f"{self.name}: the Ipopt solve was interrupted after {stats.get('iter_count', 0)} "
+                                   "iterations (SIGINT: Ctrl-C or an interrupt of the notebook's kernel)",
+                                   int(stats.get("iter_count", 0)))
         w = np.asarray(res["x"]).reshape(-1)
         vmax, where = self.violation(w, p, lbx, ubx)
         effective = self.ipopt_options | dict(options or {})
