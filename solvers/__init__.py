@@ -25,7 +25,7 @@ from ._translate import TranslationError, Translator
 from .native import CompileError, Library, build_library, default_cache_dir, driver_source, find_compiler, generate_c
 from ._trajectory import BatchTrajectory, SolverError, Trajectory
 from ._simulate import Simulator, compile, export_c
-from ._sweep import sweep
+from ._sweep import SweepInterrupted, sweep
 from . import native, ocp, planar_hamiltonian, rfde
 from .ocp import (DEFAULT_IPOPT_OPTIONS, LQRTracker, OptimalControlSolution, OptimizationError, TrajectoryProblem,
                   Transcription, riccati, tracking_lqr)
@@ -38,7 +38,7 @@ from .rfde import (CharacteristicFunction, EquilibriumStability, FundamentalMatr
                    stability_boundary, stability_chart, voc_mp, voc_pointwise)
 
 __all__ = [
-    "compile", "export_c", "Simulator", "Trajectory", "BatchTrajectory", "sweep", "SolverError", "CompileError",
+    "compile", "export_c", "Simulator", "Trajectory", "BatchTrajectory", "sweep", "SweepInterrupted", "SolverError", "CompileError",
     "TranslationError", "DmechError", "DmechWarning", "AccuracyWarning", "FallbackWarning",
     "build_functions", "StepFunctions", "Translator", "build_library", "generate_c", "Library",
     "default_cache_dir", "find_compiler", "driver_source",
