@@ -6,6 +6,7 @@ Public API::
     export_c(eqs, directory)          standalone C sources + manifest
     Simulator.run(..), .run_batch(..), .linearize(..), .step_map(..)
     Trajectory, BatchTrajectory, SolverError, CompileError
+    Trajectory.plot(), animate(traj, points), animate_rigid_body(traj)   figures and animations ([plot] extra)
     sweep(target, grid=|points=, client=)   studies on every core or a Dask cluster -> xarray.Dataset
     DmechWarning, AccuracyWarning, FallbackWarning   warning categories to filter
     build_functions, StepFunctions    the CasADi Functions behind a Simulator
@@ -24,6 +25,8 @@ from ._functions import StepFunctions, build_functions
 from ._translate import TranslationError, Translator
 from .native import CompileError, Library, build_library, default_cache_dir, driver_source, find_compiler, generate_c
 from ._trajectory import BatchTrajectory, SolverError, Trajectory
+from ._plots import plot_batch, plot_trajectory
+from ._animation import animate, animate_rigid_body, mechanism_points
 from ._simulate import Simulator, compile, export_c
 from ._sweep import SweepInterrupted, sweep
 from . import native, ocp, planar_hamiltonian, rfde
@@ -55,3 +58,4 @@ __all__ = [
 __all__ += ["MpGrid", "riemann_partition", "FirstIntegralObstruction", "HomoclinicMelnikov",
             "ManifoldSplitting", "EquilibriumStability", "linearised_stability",
             "GeneralRFDESolution", "breaking_points", "solve_rfde_general"]
+__all__ += ["plot_trajectory", "plot_batch", "animate", "animate_rigid_body", "mechanism_points"]

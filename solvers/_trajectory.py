@@ -28,6 +28,8 @@ import numpy as np
 from dmech.derive._errors import DmechError
 
 from ._files import atomic_write
+from ._plots import plot_batch, plot_trajectory
+from ._progress import optional_import
 
 __all__ = ["SolverError", "Trajectory", "BatchTrajectory", "PackedLayout", "lazy_trajectory", "Table",
            "trajectory_table", "table_to_dataset", "dataset_to_table", "trajectory_from_table", "save_npz",
@@ -136,6 +138,15 @@ class Trajectory:
     def from_npz(cls, path) -> "Trajectory":
         """The trajectory (or ``BatchTrajectory``) saved by :meth:`to_npz`."""
         return trajectory_from_table(load_npz(path))
+
+    def plot(self, **kw):
+        """A figure of this run: coordinates, momenta, the energy error E - E_0 on its own axis, and
+        the constraint and Newton residuals per step (``pip install 'dmech[plot]'``).
+
+        Keyword arguments (``blocks``, ``labels``, ``energy``, ``residuals``, ``fig``, ``axes``) are
+        those of :func:`dmech.solvers.plot_trajectory`. Returns the matplotlib Figure.
+        """
+        return plot_trajectory(self, **kw)
 
     def __repr__(self) -> str:
         return (f"Trajectory({self.steps} steps, h={self.h}, backend={self.backend}, "
@@ -291,6 +302,13 @@ class BatchTrajectory(Trajectory):
             params={k_: float(v[b]) for k_, v in self.params.items()}, tol=self.tol, backend=self.backend,
             wall_time=self.wall_time / max(len(self), 1), extra=cut(self.extra, n))
 
+    def plot(self, **kw):
+        """The spread of the batch per component: median, 5-95 % and min-max bands over members
+        (``pip install 'dmech[plot]'``). Keyword arguments (``block``, ``labels``, ``energy``,
+        ``percentiles``, ``fig``, ``axes``) are those of :func:`dmech.solvers.plot_batch`; returns
+        the matplotlib Figure. ``batch[i].plot()`` draws one member."""
+        return plot_batch(self, **kw)
+
     def __repr__(self) -> str:
         nf = int((~self.ok).sum())
         return (f"BatchTrajectory({len(self)} members x {self.steps} steps, h={self.h}, backend={self.backend}, "
@@ -423,7 +441,7 @@ def _check_lengths(tab: Table, batch: bool) -> None:
 
 
 def table_to_dataset(tab: Table):
-    import xarray as xr
+    xr = optional_import("xarray", "Trajectory.to_xarray()")
 
     data_vars = {k: xr.Variable(dims, data, attrs) for k, (dims, data, attrs) in tab.variables.items()}
     return xr.Dataset(data_vars, coords=dict(tab.coords), attrs=dict(tab.attrs))

@@ -35,7 +35,7 @@ def _inverse_transpose(G, g: sp.Matrix) -> sp.Matrix:
     return G.inverse(g).T
 
 
-def free_rigid_body() -> Example:
+def free_rigid_body() -> Example[ReducedModel]:
     """Free rigid body on SO(3): l(omega) = 1/2 omega^T J omega, J = diag(J1, J2, J3) [kg m^2].
 
     Example values J = (1, 2, 3): the intermediate axis is unstable (the tennis-racket effect).
@@ -49,7 +49,7 @@ def free_rigid_body() -> Example:
     return Example(model, dict(zip(J, (1.0, 2.0, 3.0))), "free rigid body on SO(3)")
 
 
-def heavy_top() -> Example:
+def heavy_top() -> Example[ReducedModel]:
     """Heavy top on SO(3) with advected Gamma = R^T e_3 (z up), fixed point at the origin.
 
     l(omega, Gamma) = 1/2 omega^T J omega - m g <c, Gamma>; J = diag(J1, J2, J3) [kg m^2] about
@@ -67,23 +67,17 @@ def heavy_top() -> Example:
                          advected=[Advected("Gamma", Gam, G.standard(), (0, 0, 1))],
                          name="heavy_top", algebra_name="omega")
     values = dict(zip(J, (1.0, 1.4, 2.0))) | dict(zip(c, (0.1, 0.0, 0.3))) | {m: 1.0, g: 9.81}
-    return Example(model, values, "heavy top (asymmetric) on SO(3)")
+    return Example(model, values, "heavy top (asymmetric) on SO(3)",
+                   points=((sp.S.Zero, sp.S.Zero, sp.S.Zero), c))   # fixed point, centre of mass (body frame)
 
 
-def underwater_vehicle(diagonal: bool = True) -> Example:
+def underwater_vehicle(diagonal: bool = True) -> Example[ReducedModel]:
     """The underwater vehicle of Ono, Fiori & Peng (arXiv:2501.12940).
 
     G = SO(3) acting by rotation on Q = R^3 (body position eta = R^T q, body velocity
     nu = R^T q_dot) and on the advected direction of gravity a = R^T e_3 (z points down):
 
         l = 1/2 <nu, M nu> + 1/2 <omega, J omega> + (m g - rhoV g) <eta, a> - rhoV g <r, a>
-
-    Parameters (all in SI units)
-    ----------------------------
-    m : vehicle mass [kg];  rhoV : rho |V|, the mass of displaced fluid [kg];  g [m/s^2]
-    M : mass matrix including added mass [kg] (diag(m1, m2, m3) or symmetric M11..M33)
-    J : inertia including added inertia [kg m^2] (diag(J1, J2, J3) or symmetric J11..J33)
-    r = (r1, r2, r3) : centre of buoyancy relative to the centre of gravity, body frame [m]
 
     Example values: m = 1, rhoV = 0.9 (slightly heavy, it sinks), M = diag(1.2, 1.8, 2.5)
     (elongated along x), J = diag(0.2, 0.4, 0.5), r = (0, 0, -0.1) (buoyancy above gravity:
@@ -94,6 +88,24 @@ def underwater_vehicle(diagonal: bool = True) -> Example:
     diagonal : bool
         Diagonal M and J (default) or general symmetric ones (12 parameters; used to check the
         derived equations symbolically).
+
+    Returns
+    -------
+    Example
+        The model and the example values of its parameters, all in SI units:
+
+        m
+            vehicle mass [kg]
+        rhoV
+            rho |V|, the mass of displaced fluid [kg]
+        g
+            gravitational acceleration [m/s^2]
+        M
+            mass matrix including added mass [kg]: diag(m1, m2, m3), or symmetric M11..M33
+        J
+            inertia including added inertia [kg m^2]: diag(J1, J2, J3), or symmetric J11..J33
+        r = (r1, r2, r3)
+            centre of buoyancy relative to the centre of gravity, in the body frame [m]
     """
     G = SO3()
     w, eta, nu, a = _syms("omega1:4"), _syms("eta1:4"), _syms("nu1:4"), _syms("a1:4")
@@ -124,7 +136,7 @@ def underwater_vehicle(diagonal: bool = True) -> Example:
     return Example(model, values, "underwater vehicle with added mass, gravity and buoyancy")
 
 
-def planar_body_in_fluid() -> Example:
+def planar_body_in_fluid() -> Example[ReducedModel]:
     """A planar rigid body in an ideal fluid on SE(2) (planar Kirchhoff equations).
 
     xi = (omega, v1, v2) body velocities, l = 1/2 (J omega^2 + m1 v1^2 + m2 v2^2) with
@@ -139,7 +151,7 @@ def planar_body_in_fluid() -> Example:
     return Example(model, {J: 0.5, m1: 1.0, m2: 2.0}, "planar rigid body in an ideal fluid (SE(2))")
 
 
-def rigid_body_se3(gravity: bool = True) -> Example:
+def rigid_body_se3(gravity: bool = True) -> Example[ReducedModel]:
     """A free rigid body in space on SE(3), with its centre of mass off the body origin, under gravity.
 
     g = (R, p) maps body to space, xi = (omega, v) the body velocity. The kinetic energy of a body

@@ -16,7 +16,7 @@ __all__ = ["chaplygin_sled", "rolling_disk", "nonholonomic_particle", "lc_circui
            "lotka_volterra", "lotka_volterra_hamiltonian"]
 
 
-def chaplygin_sled() -> Example:
+def chaplygin_sled() -> Example[Model]:
     """Chaplygin sled (Bloch, Nonholonomic Mechanics §1.7): a rigid body on a knife edge.
 
     q = (x, y, theta): (x, y) the contact point, theta the heading; the centre of mass lies at
@@ -31,10 +31,11 @@ def chaplygin_sled() -> Example:
     L = m / 2 * ((xd - a * sp.sin(th) * w)**2 + (yd + a * sp.cos(th) * w)**2) + I / 2 * w**2
     model = Model(q, v, lagrangian=L, params=[m, I, a], nonholonomic=[-sp.sin(th) * xd + sp.cos(th) * yd],
                   name="chaplygin_sled")
-    return Example(model, {m: 1.0, I: 0.2, a: 0.5}, "Chaplygin sled")
+    return Example(model, {m: 1.0, I: 0.2, a: 0.5}, "Chaplygin sled",
+                   points=((q[0], q[1]), (q[0] + a * sp.cos(th), q[1] + a * sp.sin(th))))   # contact point, centre of mass
 
 
-def rolling_disk() -> Example:
+def rolling_disk() -> Example[Model]:
     """Vertical disk rolling without slipping on a plane (Bloch §1.4).
 
     q = (x, y, theta, phi): contact point, rolling angle, heading. L = m/2 (x_dot^2 + y_dot^2)
@@ -51,7 +52,7 @@ def rolling_disk() -> Example:
     return Example(model, {m: 1.0, I: 0.125, J: 0.0625, R: 0.5}, "vertical rolling disk (I = mR^2/2, J = mR^2/4)")
 
 
-def nonholonomic_particle() -> Example:
+def nonholonomic_particle() -> Example[Model]:
     """Particle in R^3 with the constraint z_dot = y x_dot in a harmonic potential (Bloch §1.3).
 
     L = m/2 (x_dot^2 + y_dot^2 + z_dot^2) - k/2 (x^2 + y^2).
@@ -64,7 +65,7 @@ def nonholonomic_particle() -> Example:
     return Example(model, {m: 1.0, k: 1.0}, "nonholonomic particle z_dot = y x_dot")
 
 
-def lc_circuit() -> Example:
+def lc_circuit() -> Example[Model]:
     """Series LC loop with branch charges q = (qL, qC) (Yoshimura & Marsden 2006, §6).
 
     L = l/2 qL_dot^2 - qC^2/(2 C) is degenerate (no qC_dot term). Kirchhoff's current law for the
@@ -79,7 +80,7 @@ def lc_circuit() -> Example:
     return Example(model, {l: 1.0, C: 0.25}, "series LC circuit (degenerate Lagrangian, KCL constraint)")
 
 
-def lc_two_loops() -> Example:
+def lc_two_loops() -> Example[Model]:
     """Two LC loops coupled through a shared capacitor Cc; branches (qL1, qC1, qL2, qC2, qCc).
 
     L = l1/2 qL1_dot^2 + l2/2 qL2_dot^2 - qC1^2/(2 C1) - qC2^2/(2 C2) - qCc^2/(2 Cc) (rank 2 of 5).
@@ -103,7 +104,7 @@ def lotka_volterra_hamiltonian(x, y, a, b, c, d):
     return d * x - c * sp.log(x) + b * y - a * sp.log(y)
 
 
-def lotka_volterra(log_coordinates: bool = True) -> Example:
+def lotka_volterra(log_coordinates: bool = True) -> Example[Model]:
     """Lotka–Volterra x' = x(a - b y), y' = y(d x - c) as a Lagrangian linear in velocities.
 
     L = theta(q).q_dot - H(q); its Euler–Lagrange equations Omega q_dot = -grad H with

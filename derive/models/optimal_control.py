@@ -14,7 +14,7 @@ from .lie_groups import underwater_vehicle
 __all__ = ["steered_knife_edge", "satellite", "thrusted_underwater_vehicle"]
 
 
-def steered_knife_edge() -> Example:
+def steered_knife_edge() -> Example[Model]:
     """Knife edge (or unicycle) on a horizontal plane, pushed along its blade and steered.
 
     q = (x, y, phi); L = m/2 (x_dot^2 + y_dot^2) + J/2 phi_dot^2; nonholonomic constraint
@@ -32,7 +32,7 @@ def steered_knife_edge() -> Example:
     return Example(model, {m: 1.0, J: 0.1}, "steered knife edge on a horizontal plane (nonholonomic)")
 
 
-def satellite() -> Example:
+def satellite() -> Example[ReducedModel]:
     """Rigid satellite on SO(3) with body torques: l(omega) = 1/2 omega^T J omega,
     J = diag(J1, J2, J3) [kg m^2], inputs tau = (tau1, tau2, tau3) [N m] about the body axes.
 
@@ -47,7 +47,7 @@ def satellite() -> Example:
     return Example(model, dict(zip(J, (1.0, 2.0, 3.0))), "satellite with body torques on SO(3)")
 
 
-def thrusted_underwater_vehicle() -> Example:
+def thrusted_underwater_vehicle() -> Example[ReducedModel]:
     """The underwater vehicle of :func:`derive.models.underwater_vehicle` with thrusters: body
     forces (F1, F2, F3) [N] on the position and body torques (tau1, tau2, tau3) [N m] as inputs.
 

@@ -14,7 +14,7 @@ def _time() -> sp.Symbol:
     return sp.Symbol("t", real=True)
 
 
-def driven_pendulum() -> Example:
+def driven_pendulum() -> Example[Model]:
     """Pendulum with a periodic torque A cos(omega t) (time-dependent force).
 
     L = m l^2 theta_dot^2 / 2 + m g l cos(theta), F = A cos(omega t); continuous equation
@@ -30,7 +30,7 @@ def driven_pendulum() -> Example:
     return Example(model, {m: 1.0, l: 1.0, g: 9.81, A: 0.8, om: 3.0}, "pendulum with torque A cos(omega t)")
 
 
-def kapitza_pendulum() -> Example:
+def kapitza_pendulum() -> Example[Model]:
     """Pendulum whose pivot oscillates vertically, y_p(t) = a cos(omega t) (time-dependent Lagrangian).
 
     The bob is at (l sin(theta), y_p(t) - l cos(theta)); L = T - V in the angle, explicitly
@@ -49,7 +49,7 @@ def kapitza_pendulum() -> Example:
     return Example(model, {m: 1.0, l: 1.0, g: 9.81, a: 0.1, om: 3.0}, "pendulum with a vertically oscillating pivot")
 
 
-def moving_pivot_pendulum() -> Example:
+def moving_pivot_pendulum() -> Example[Model]:
     """The pendulum of :func:`kapitza_pendulum` in Cartesian coordinates with the moving holonomic
     constraint x^2 + (y - a cos(omega t))^2 = l^2 (a rheonomic constraint)."""
     q, v = coordinates("x y")
@@ -61,7 +61,7 @@ def moving_pivot_pendulum() -> Example:
     return Example(model, {m: 1.0, l: 1.0, g: 9.81, a: 0.1, om: 3.0}, "pendulum on a moving pivot (Cartesian)")
 
 
-def turned_blade() -> Example:
+def turned_blade() -> Example[Model]:
     """A particle on an inclined plane with a knife edge turned at the rate omega:
     sin(omega t) x' - cos(omega t) y' = 0 (a time-dependent nonholonomic constraint).
 

@@ -9,7 +9,7 @@ from ._example import Example
 __all__ = ["pendulum", "double_pendulum", "pendulum_chain", "spherical_pendulum", "knife_edge", "cart_pole"]
 
 
-def pendulum() -> Example:
+def pendulum() -> Example[Model]:
     """Planar pendulum, angle theta from the downward vertical.
 
     L = m l^2 theta_dot^2 / 2 + m g l cos(theta); parameters m [kg], l [m], g [m/s^2].
@@ -18,10 +18,11 @@ def pendulum() -> Example:
     m, l, g = sp.symbols("m l g", positive=True)
     L = m * l**2 * w**2 / 2 + m * g * l * sp.cos(th)
     return Example(Model((th,), (w,), lagrangian=L, params=[m, l, g], name="pendulum"),
-                   {m: 1.0, l: 1.0, g: 9.81}, "planar pendulum")
+                   {m: 1.0, l: 1.0, g: 9.81}, "planar pendulum",
+                   points=((sp.S.Zero, sp.S.Zero), (l * sp.sin(th), -l * sp.cos(th))))
 
 
-def pendulum_chain(n: int, name: str | None = None) -> Example:
+def pendulum_chain(n: int, name: str | None = None) -> Example[Model]:
     """Planar chain of n point masses on massless rods (absolute angles from the vertical).
 
     Link i has mass m_i and length l_i; gravity g. ``pendulum_chain(2)`` is the double pendulum.
@@ -44,15 +45,17 @@ def pendulum_chain(n: int, name: str | None = None) -> Example:
     params = [*m, *l, g]
     values = {s: 1.0 for s in (*m, *l)} | {g: 9.81}
     model = Model(q, v, lagrangian=T - V, params=params, name=name or f"chain{n}")
-    return Example(model, values, f"{n}-link planar pendulum chain")
+    xs = [sp.Add(*(l[j] * sp.sin(q[j]) for j in range(i + 1))) for i in range(n)]
+    points = ((sp.S.Zero, sp.S.Zero), *((x_, sp.Add(*y[:i + 1])) for i, x_ in enumerate(xs)))   # pivot, bobs
+    return Example(model, values, f"{n}-link planar pendulum chain", points=points)
 
 
-def double_pendulum() -> Example:
+def double_pendulum() -> Example[Model]:
     """Double pendulum (point masses m1, m2 on rods l1, l2; absolute angles)."""
     return pendulum_chain(2, name="double_pendulum")
 
 
-def spherical_pendulum() -> Example:
+def spherical_pendulum() -> Example[Model]:
     """Point mass in R^3 on a rod of length l: holonomic constraint |q|^2 - l^2 = 0, z up."""
     q, v = coordinates("x y z")
     m, l, g = sp.symbols("m l g", positive=True)
@@ -62,7 +65,7 @@ def spherical_pendulum() -> Example:
     return Example(model, {m: 1.0, l: 1.0, g: 9.81}, "spherical pendulum (holonomic)")
 
 
-def knife_edge() -> Example:
+def knife_edge() -> Example[Model]:
     """Knife edge on a plane inclined at angle alpha (Bloch, Nonholonomic Mechanics §1.6).
 
     L = m/2 (x_dot^2 + y_dot^2) + J/2 phi_dot^2 + m g sin(alpha) x, constraint
@@ -78,7 +81,7 @@ def knife_edge() -> Example:
     return Example(model, {m: 1.0, J: 1.0, g: 9.81, alpha: 0.3}, "knife edge on an inclined plane")
 
 
-def cart_pole() -> Example:
+def cart_pole() -> Example[Model]:
     """Cart-pole (Kelly, SIAM Review 59(4) 2017, §6 and Appendix E), horizontal force u on the cart.
 
     q = (x, theta), theta = 0 hanging down; cart mass m1, pole point mass m2 at length l.
@@ -94,4 +97,5 @@ def cart_pole() -> Example:
     T = m1 * xd**2 / 2 + m2 * (px_d**2 + py_d**2) / 2
     V = -m2 * g * l * sp.cos(th)
     model = Model(q, v, lagrangian=T - V, params=[m1, m2, l, g], forces=[u, 0], inputs=[u], name="cart_pole")
-    return Example(model, {m1: 1.0, m2: 0.3, l: 0.5, g: 9.81}, "cart-pole (Kelly 2017)")
+    return Example(model, {m1: 1.0, m2: 0.3, l: 0.5, g: 9.81}, "cart-pole (Kelly 2017)",
+                   points=((x, sp.S.Zero), (x + l * sp.sin(th), -l * sp.cos(th))))   # cart, pole tip

@@ -9,6 +9,8 @@ from dmech.derive._errors import DmechError
 
 from dmech.solvers._simulate import Trajectory
 
+from ._plotting import plot_optimal_control
+
 __all__ = ["OptimalControlSolution", "OptimizationError", "Refinement"]
 
 
@@ -93,6 +95,16 @@ class OptimalControlSolution:
     @property
     def N(self) -> int:
         return self.trajectory.steps
+
+    def plot(self, **kw):
+        """A figure of the optimum: states at the mesh points, inputs (held on each step, or at the
+        Galerkin quadrature nodes) with the problem's bounds dashed, and the margins
+        min(value - lo, hi - value) of its path constraints (``pip install 'dmech[plot]'``).
+
+        Keyword arguments: ``blocks`` (state blocks to draw, default ``q``), ``labels``
+        (component names per block), ``fig`` or ``axes`` to draw into. Returns the matplotlib Figure.
+        """
+        return plot_optimal_control(self, **kw)
 
     def refine(self, N: int, *, rule: str | None = None, **solve_kw) -> "OptimalControlSolution":
         """The same problem solved with N steps, seeded from this solution (resampled in the
