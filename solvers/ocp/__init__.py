@@ -2,17 +2,17 @@
 
 Modules, imported one way (no cycles):
 
-``_spec``           what the user asks: horizon, costs, boundary conditions, bounds, path
-                    constraints -- all validation (sympy and numpy only)
-``_transcription``  how discrete equations become variables and constraints: the
-                    :class:`Transcription` interface, position-only DMOC, state-and-unknowns
-``_nlp``            the generic NLP: variable layout, bounds, labels, Ipopt, violation report, C
-``_galerkin``       high-order Galerkin DMOC (Gauss–Legendre, controls at the quadrature nodes)
-``_result``         :class:`OptimalControlSolution`, :class:`OptimizationError`
-``_reference``      :func:`collocation_reference`: an independent continuous-time reference
-                    (Gauss–Legendre collocation of a hand-written ODE), to check a DMOC against
-``_problem``        the :class:`TrajectoryProblem` façade
-``_lqr``            :func:`tracking_lqr`: a time-varying discrete LQR around an optimum
+- ``_spec``: what the user asks: horizon, costs, boundary conditions, bounds, path constraints --
+  all validation (sympy and numpy only)
+- ``_transcription``: how discrete equations become variables and constraints: the
+  :class:`Transcription` interface, position-only DMOC, state-and-unknowns
+- ``_nlp``: the generic NLP: variable layout, bounds, labels, Ipopt, violation report, C
+- ``_galerkin``: high-order Galerkin DMOC (Gauss–Legendre, controls at the quadrature nodes)
+- ``_result``: :class:`OptimalControlSolution`, :class:`OptimizationError`
+- ``_reference``: :func:`collocation_reference`: an independent continuous-time reference
+  (Gauss–Legendre collocation of a hand-written ODE), to check a DMOC against
+- ``_problem``: the :class:`TrajectoryProblem` façade
+- ``_lqr``: :func:`tracking_lqr`: a time-varying discrete LQR around an optimum
 
 A user-defined transcription subclasses :class:`Transcription` and is passed as
 ``TrajectoryProblem(eqs, ..., transcription=MyTranscription())``; see docs/optimal_control.md.

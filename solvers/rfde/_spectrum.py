@@ -21,8 +21,6 @@ from typing import Mapping, Sequence
 
 import numpy as np
 import sympy as sp
-from scipy.optimize import brentq
-from scipy.special import lambertw
 
 from dmech.derive._model import ModelError
 from dmech.derive._rfde import LinearRFDE, NonlinearRFDE, split_pieces
@@ -140,6 +138,8 @@ def _lambertw(z: complex, k: int) -> complex:
     if k in (0, -1) and abs(u) < 1e-6 and abs(complex(z).imag) < 1e-300 + 1e-12:
         p = np.sqrt(2 * u + 0j) * (1 if k == 0 else -1)
         return -1 + p - p**2 / 3 + 11 * p**3 / 72 - 43 * p**4 / 540 + 769 * p**5 / 17280
+    from scipy.special import lambertw   # lazily: scipy.special is slow to import
+
     return complex(lambertw(z, k))
 
 
@@ -244,8 +244,8 @@ class CharacteristicFunction:
     def roundoff(self, lams: np.ndarray) -> np.ndarray:
         """How far Delta is from its own rounding error at each lambda: n eps |terms| / sigma_min(Delta).
 
-        |terms| = |lambda| + max|A0| + sum_j max|A_j| |e^{-lambda r_j}| + sum_q w_q max|B(theta_q)| |e^{lambda theta_q}|
-        bounds the entries of Delta, which are computed to about eps times it; where the ratio is
+        Here |terms| = |lambda| + max|A0| + sum_j max|A_j| |e^{-lambda r_j}| + sum_q w_q max|B(theta_q)| |e^{lambda theta_q}|,
+        which bounds the entries of Delta, which are computed to about eps times it; where the ratio is
         small, Delta^{-1} (and the log-derivative the argument principle integrates) is accurate.
         Near an m-fold root sigma_min ~ |lambda - root|^m, so the ratio is ~1 on the noise disc.
         """
@@ -665,7 +665,7 @@ def _lambert_form(model: LinearRFDE):
     return form
 
 
-def stability_boundary(model: LinearRFDE, param, bracket: tuple[float, float], params: Mapping | None = None,
+def stability_boundary(model: LinearRFDE, param, bracket: Sequence[float], params: Mapping | None = None,
                        *, N: int = 40, method: str = "auto", xtol: float = 1e-14) -> float:
     """The value of ``param`` in ``bracket`` where the spectral abscissa crosses zero (Brent).
 
@@ -682,6 +682,8 @@ def stability_boundary(model: LinearRFDE, param, bracket: tuple[float, float], p
     if np.sign(fa) == np.sign(fb):
         raise ModelError("stability_boundary", [f"the spectral abscissa has the same sign at both ends of "
                                                 f"{bracket} ({fa:.3g}, {fb:.3g}); give a bracket around the crossing"])
+    from scipy.optimize import brentq   # lazily: scipy.optimize is slow to import
+
     return brentq(alpha, *bracket, xtol=xtol, rtol=4 * np.finfo(float).eps)
 
 
@@ -726,7 +728,7 @@ class StabilityChart:
         return ax
 
 
-def stability_chart(model: LinearRFDE, x: tuple, y: tuple, params: Mapping | None = None, *, N: int = 24,
+def stability_chart(model: LinearRFDE, x: Sequence, y: Sequence, params: Mapping | None = None, *, N: int = 24,
                     method: str = "auto", verbose: bool = False) -> StabilityChart:
     """Spectral abscissa over a grid ``x = (param, values)``, ``y = (param, values)``.
 
