@@ -1,11 +1,12 @@
-# Two entry points: `make demo` (the flagship run) and `make test` (everything CI runs).
-# Both create the virtual environment in .venv/ from pyproject.toml on first use.
+# Two entry points: `make demo` (the flagship run) and `make test` (everything CI runs);
+# `make test-quick` is the unit tests without the slow ones (notebooks, docs build, wheel builds).
+# Each creates the virtual environment in .venv/ from pyproject.toml on first use.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test docs bench venv clean-cache
+.PHONY: demo test test-quick docs bench venv clean-cache
 
 venv: $(STAMP)
 
@@ -22,6 +23,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# every test not marked slow (pyproject.toml's markers): no notebooks, docs build or wheel builds
+test-quick: $(STAMP)
+	$(PY) -m pytest -m "not slow"
 
 # the documentation site in docs/_build/html (also built, warnings as errors, by `make test`)
 docs: $(STAMP)

@@ -14,6 +14,8 @@ every later sympy operation slow (docs/core_pipeline.md, "The waist and where de
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
+
 import sympy as sp
 
 from ._equations import NamedFunction
@@ -96,7 +98,7 @@ class DiscreteLagrangian:
     functions: dict
 
 
-def discrete_lagrangian(model: Model, rule: Rule, points: list, h: sp.Symbol, t: sp.Expr | None = None
+def discrete_lagrangian(model: Model, rule: Rule, points: Sequence, h: sp.Symbol, t: sp.Expr | None = None
                         ) -> DiscreteLagrangian:
     """Build L_d for ``model`` with ``rule`` on the control points ``points`` (len = degree + 1).
 

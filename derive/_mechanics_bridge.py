@@ -20,9 +20,6 @@ from typing import Iterable, Sequence
 
 import sympy as sp
 
-from sympy.physics.mechanics import KanesMethod, LagrangesMethod, dynamicsymbols
-from sympy.physics.vector import Point, ReferenceFrame, Vector
-
 from ._errors import ModelError, no_strings
 from ._symbols import velocity_name
 
@@ -30,6 +27,8 @@ __all__ = ["mechanics_arguments"]
 
 
 def _t():
+    from sympy.physics.mechanics import dynamicsymbols   # lazily: sympy.physics costs ~0.2 s of import
+
     return dynamicsymbols._t
 
 
@@ -57,6 +56,8 @@ def mechanics_arguments(lagrangian, q: Sequence | None = None, *, forces: Iterab
     ModelError
         As :func:`derive.from_mechanics`.
     """
+    from sympy.physics.mechanics import KanesMethod, LagrangesMethod   # lazily: sympy.physics is slow to import
+
     problems: list[str] = []
     forces = list(forces)
     holonomic, nonholonomic = list(holonomic), list(nonholonomic)
@@ -141,6 +142,8 @@ def _generalised_forces(loads, frame, qdot, problems) -> list[sp.Expr] | None:
     """Q_j by virtual work from (Point, Vector) forces and (ReferenceFrame, Vector) torques."""
     if not loads:
         return None
+    from sympy.physics.vector import Point, ReferenceFrame, Vector   # lazily: sympy.physics is slow to import
+
     if frame is None:
         problems.append("loads were given without the inertial frame: pass frame=N (the ReferenceFrame in "
                         "which the points' velocities and the frames' angular velocities are taken)")

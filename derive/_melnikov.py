@@ -11,6 +11,7 @@ The numerics (orbit family, period function, Melnikov functions, verdicts) live 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -103,12 +104,12 @@ class PlanarHamiltonian:
     (0, 1)
     """
 
-    x: tuple[sp.Symbol, sp.Symbol]
+    x: Sequence[sp.Symbol]     # (x1, x2); any sequence in (the docs pass lists), stored as tuples
     hamiltonian: sp.Expr
-    perturbation: tuple[sp.Expr, sp.Expr] = (sp.S.Zero, sp.S.Zero)
+    perturbation: Sequence[sp.Expr] = (sp.S.Zero, sp.S.Zero)
     frequency: sp.Expr | float | None = None
     theta: sp.Symbol | None = None
-    params: tuple[sp.Symbol, ...] = ()
+    params: Sequence[sp.Symbol] = ()
     name: str = "planar"
     _modes: list = field(init=False, default_factory=list, repr=False)
 

@@ -123,14 +123,15 @@ class Model:
         Listing every problem found.
     """
 
-    q: tuple[sp.Symbol, ...]
-    v: tuple[sp.Symbol, ...]
+    # any sequence in (the docs pass lists), stored as tuples by __post_init__
+    q: Sequence[sp.Symbol]
+    v: Sequence[sp.Symbol]
     lagrangian: sp.Expr
-    params: tuple[sp.Symbol, ...] = ()
-    holonomic: tuple[sp.Expr, ...] = ()
-    nonholonomic: tuple[sp.Expr, ...] = ()
-    forces: tuple[sp.Expr, ...] = ()
-    inputs: tuple[sp.Symbol, ...] = ()
+    params: Sequence[sp.Symbol] = ()
+    holonomic: Sequence[sp.Expr] = ()
+    nonholonomic: Sequence[sp.Expr] = ()
+    forces: Sequence[sp.Expr] = ()
+    inputs: Sequence[sp.Symbol] = ()
     name: str = "model"
     allow_degenerate: bool = False
     time: sp.Symbol | None = None

@@ -244,11 +244,11 @@ class LinearRFDE:
     """
 
     A0: sp.Matrix
-    delays: tuple = ()
-    distributed: tuple = ()
+    delays: Sequence = ()        # any sequence in (the docs pass lists), stored as tuples
+    distributed: Sequence = ()
     forcing: sp.Matrix | None = None
     t: sp.Symbol | None = None
-    params: tuple = ()
+    params: Sequence[sp.Symbol] = ()
     name: str = "rfde"
     n: int = field(init=False, default=0)
 
@@ -697,10 +697,10 @@ class NonlinearRFDE:
     Matrix([[-r]])
     """
 
-    x: tuple
-    delays: tuple
-    rhs: tuple
-    params: tuple = ()
+    x: Sequence                  # any sequence in (the docs pass lists), stored as tuples
+    delays: Sequence
+    rhs: Sequence
+    params: Sequence[sp.Symbol] = ()
     name: str = "nonlinear_rfde"
 
     def __post_init__(self):

@@ -11,17 +11,22 @@
   call: a loop of a thousand runs reports the round-off tolerance once.
 * Logging goes to the ``"dmech"`` logger (silent unless you configure logging).
 * :func:`progress` wraps a loop in a tqdm progress bar when ``verbose`` is true and tqdm is
-  installed (``pip install 'dmech[progress]'``), else returns the loop unchanged.
+  installed (``pip install 'dmech[progress]'``), else returns the loop unchanged; ``verbose=True``
+  without tqdm warns once per process (:class:`DmechWarning`) naming that command.
+* :func:`optional_import` imports an optional package when a call needs it, or raises an
+  ``ImportError`` naming the extra that installs it (``pip install 'dmech[scale]'``).
 """
 from __future__ import annotations
 
+import importlib
 import logging
 import threading
 import warnings
 import weakref
 from typing import Iterable, TypeVar
 
-__all__ = ["DmechWarning", "AccuracyWarning", "FallbackWarning", "warn_once", "progress", "progress_bar", "logger"]
+__all__ = ["DmechWarning", "AccuracyWarning", "FallbackWarning", "warn_once", "progress", "progress_bar", "logger",
+           "optional_import", "EXTRAS"]
 
 logger = logging.getLogger("dmech")
 T = TypeVar("T")
@@ -70,14 +75,56 @@ def warn_once(owner: object, key: str, message: str, category: type[Warning] = D
     return True
 
 
-def progress(iterable: Iterable[T], *, verbose: bool = False, total: int | None = None, desc: str = "") -> Iterable[T]:
-    """``iterable`` with a tqdm progress bar when ``verbose`` (and tqdm is installed)."""
-    if not verbose:
-        return iterable
+#: the extra of pyproject.toml that installs each optional package dmech imports when a call needs it
+EXTRAS = {"xarray": "scale", "h5netcdf": "scale", "h5py": "scale", "dask": "scale", "distributed": "scale",
+          "zarr": "scale", "tqdm": "progress", "matplotlib": "plot"}
+
+
+def optional_import(module: str, what: str):
+    """The module ``module`` (e.g. ``"xarray"``), imported now; if it is not installed, an
+    ``ImportError`` saying that ``what`` needs it and which extra installs it.
+
+    Examples
+    --------
+    >>> optional_import("numpy", "this example").__name__
+    'numpy'
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        top = module.split(".")[0]
+        extra = EXTRAS.get(top)
+        how = f"pip install 'dmech[{extra}]'" if extra else f"pip install {top}"
+        raise ImportError(f"{what} needs {top}, which is not installed: {how}", name=top) from e
+
+
+_tqdm_warned = False   # verbose=True without tqdm warns once per process
+
+
+def _tqdm():
+    """tqdm.auto.tqdm, or None (with a warning the first time) when tqdm is not installed."""
+    global _tqdm_warned
     try:
         from tqdm.auto import tqdm
     except ImportError:
-        logger.info("%s: install tqdm (pip install 'dmech[progress]') for a progress bar", desc or "progress")
+        with _lock:
+            first, _tqdm_warned = not _tqdm_warned, True
+        if first:
+            message = ("verbose=True shows a progress bar only with tqdm, which is not installed: "
+                       "pip install 'dmech[progress]'")
+            warnings.warn(message, DmechWarning, stacklevel=4)
+            logger.warning(message)
+        return None
+    return tqdm
+
+
+def progress(iterable: Iterable[T], *, verbose: bool = False, total: int | None = None, desc: str = "") -> Iterable[T]:
+    """``iterable`` with a tqdm progress bar when ``verbose`` (and tqdm is installed; without it
+    the first such call warns)."""
+    if not verbose:
+        return iterable
+    tqdm = _tqdm()
+    if tqdm is None:
         return iterable
     return tqdm(iterable, total=total, desc=desc or None)
 
@@ -100,12 +147,11 @@ class _NoBar:
 
 def progress_bar(total: int, *, verbose: bool = False, desc: str = "", unit: str = "it"):
     """A tqdm bar of ``total`` units when ``verbose`` (and tqdm is installed), else a bar that
-    shows nothing; either way it has ``update(n)`` and ``close()`` and is a context manager."""
+    shows nothing (without tqdm the first such call warns); either way it has ``update(n)`` and
+    ``close()`` and is a context manager."""
     if not verbose:
         return _NoBar()
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:
-        logger.info("%s: install tqdm (pip install 'dmech[progress]') for a progress bar", desc or "progress")
+    tqdm = _tqdm()
+    if tqdm is None:
         return _NoBar()
     return tqdm(total=total, desc=desc or None, unit=unit)

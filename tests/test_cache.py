@@ -100,6 +100,7 @@ def test_manifest_records_the_library_hash_and_a_planted_or_truncated_library_is
     assert open_library(entry, digest) is None
 
 
+@pytest.mark.slow
 def test_a_corrupt_entry_is_rebuilt_with_a_warning_and_an_unpickled_simulator_rebuilds(built, tmp_path):
     import pickle
 

@@ -31,7 +31,7 @@ def test_pendulum_matches_hand_derivation(rule):
     assert sp.simplify(eqs.update["p"][0] - p_next) == 0
 
 
-@pytest.mark.parametrize("rule", ["midpoint", "trapezoid"])
+@pytest.mark.parametrize("rule", [pytest.param("midpoint", marks=pytest.mark.slow), "trapezoid"])
 def test_double_pendulum_matches_hand_derivation(rule):
     ex = derive.models.double_pendulum()
     eqs = derive.euler_lagrange(ex.model, rule).explicit()

@@ -36,6 +36,7 @@ def _ladder_energy(ex, q, i):
             + q[:, 6]**2 / (2 * P["Ca"]) + q[:, 7]**2 / (2 * P["Cb"]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["+", "-"])
 def test_lc_ladder_gauss2_energy_is_the_states(variant):
     """gauss2 on the 3-loop ladder, 10^5 steps: the reported energy stays within O(h^4) of the

@@ -367,6 +367,7 @@ def test_bad_arguments_named():
         derive.lagrange_dirac(ex.model, rule="simpson")
 
 
+@pytest.mark.slow
 def test_forces_and_other_rules_against_independent_dla():
     """Discrete forces (damping + a q-dependent drive) and the rules left (h L o phi^+), right and
     trapezoid: both variants give the q_k of an independent numpy DLA recursion with forces

@@ -105,6 +105,7 @@ def test_duffing_ultrasubharmonic_is_constant(duffing):
     assert abs(sub.coefficients[0].real / (-2 * DELTA * c["J1"]) - 1) < 1e-10
 
 
+@pytest.mark.slow
 def test_shooting_converges_to_predicted_orbit(duffing):
     sub = duffing.subharmonic((2, 1))
     for tau in sub.zeros:
@@ -153,6 +154,7 @@ def test_negative_cases():
     assert v.status == "does not apply" and "M(alpha) = 0" in v.statement and v.hypotheses["M3"].ok
 
 
+@pytest.mark.slow
 def test_numerical_fourier_modes_bessel():
     # g2 = gamma exp(cos theta): not a trigonometric polynomial; its cos(theta) coefficient is
     # 2 I_1(1), so c_1 = 2 I_1(1) * (the cos-forcing value), checked against the closed form.
@@ -182,6 +184,7 @@ def test_numerical_fourier_modes_bessel():
     assert "exp(cos(theta))" in v.hypotheses["A1"].how
 
 
+@pytest.mark.slow
 def test_accumulation_pendulum_rational_forcing_against_direct_quadrature():
     """g = (0, gamma/(2 + cos theta)) on the pendulum (phi_j = (sqrt3 - 2)^|j| / sqrt3, all non-zero;
     the orbits have odd harmonics only, so only resonances with odd l carry c_m). The coefficients c_m of
@@ -206,6 +209,7 @@ def test_accumulation_pendulum_rational_forcing_against_direct_quadrature():
     assert v.status == "not integrable" and "1..6" in v.hypotheses["A4"].how
 
 
+@pytest.mark.slow
 def test_accumulation_fails_for_stated_reasons():
     """Tail modes tangent to the orbits (g = phi(theta) J grad H + gamma cos theta: grad H . a = 0) make M^(m/l)
     constant for m > 1: "does not apply" (was "inconclusive"). g that does not separate as a(x) phi(theta)
@@ -301,6 +305,7 @@ def test_queries_outside_the_family_are_refused(duffing):
     assert np.all(np.isfinite(duffing.period(np.linspace(*duffing.alpha_range, 3))))
 
 
+@pytest.mark.slow
 def test_queries_run_no_sympy_and_everything_pickles(duffing, tmp_path):
     """No sympy in the query paths; errors and compiled analyses pickle; strings are refused."""
     import pickle
@@ -350,6 +355,7 @@ def test_first_integral_obstruction_is_a_separate_statement(duffing):
 
 
 # -- the homoclinic Melnikov function ---------------------------------------------------------------
+@pytest.mark.slow
 def test_homoclinic_duffing_closed_form_and_manifold_splitting(duffing):
     """G&H 4.5 normalisation: q0(t) = (sqrt2 sech t, -sqrt2 sech t tanh t), q0(0) = (sqrt2, 0) on our section,
     M(tau) = int grad H(q0) . g(q0, nu t + tau) dt = -4 delta/3 + sqrt2 gamma pi nu sech(pi nu/2) sin tau

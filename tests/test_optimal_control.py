@@ -48,6 +48,7 @@ def test_swing_up_is_optimal_and_satisfies_dynamics_and_boundary(cart):
     assert sol.cost == pytest.approx(sol.trajectory.h * float(np.sum(u**2)), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_cost_converges_at_order_two_to_collocation_limit(cart):
     """As N doubles 50 -> 1600, |J_N - J*| falls 4x; J* from Legendre collocation (CasADi Opti)
     of Kelly's closed-form continuous dynamics, with collocated controls (high order)."""

@@ -3,6 +3,7 @@ state-and-unknowns transcription: satellite reorientation and the underwater veh
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dmech import derive
 from dmech import solvers
@@ -85,6 +86,7 @@ def test_large_reorientation_reaches_the_target_not_a_half_turn_from_it():
     assert np.abs(sol["g"][-1].reshape(3, 3) - target).max() <= 1e-8
 
 
+@pytest.mark.slow
 def test_boundary_group_elements_must_be_in_the_group():
     """A final g off SO(3) (a reflection, 2 R, R + 0.2) or an initial one (2 I) was accepted: the
     final element is imposed only tangentially, so it was projected silently (a reflection target

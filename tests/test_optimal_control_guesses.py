@@ -27,6 +27,7 @@ def swing_up(eqs, ex, N, **kw):
     return solvers.TrajectoryProblem(eqs, **args)
 
 
+@pytest.mark.slow
 def test_refinement_reports_cost_sequence_and_observed_order_two(cart):
     ex, eqs = cart
     rep = swing_up(eqs, ex, 25).solve_refined(ex.params, [25, 50, 100, 200])
@@ -109,6 +110,7 @@ def test_simulate_guess_uses_the_simulators_stepping_rules(cart):
         ocp.solve(ex.params, guess="simulate", u=np.full(N, 0.5), simulator=vm)
 
 
+@pytest.mark.slow
 def test_refining_on_a_lie_group_keeps_the_group_and_saves_iterations():
     """Satellite on SO(3): the resampled guess re-derives R_k by the Cayley update from the
     interpolated algebra velocities, so it stays on SO(3); seeded, N = 32 converges in fewer

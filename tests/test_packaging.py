@@ -109,6 +109,7 @@ def test_demo_entry_points_run_from_the_installed_wheel(installed):
     assert "--section" in helptext and "core" in helptext
 
 
+@pytest.mark.slow
 def test_package_data_is_installed(installed):
     *_, site = installed
     assert (site / "dmech" / "py.typed").exists()
@@ -121,6 +122,7 @@ def test_package_data_is_installed(installed):
         assert (site / "dmech" / mod).exists()
 
 
+@pytest.mark.slow
 def test_one_import_name_at_the_top_of_site_packages(installed):
     python, _, env, work, site = installed
     assert not (site / "derive").exists() and not (site / "solvers").exists()

@@ -41,6 +41,7 @@ constraint_lists = st.one_of(st.just(()), st.just(()), st.lists(exprs, max_size=
 DOCUMENTED = (derive.ModelError, ValueError, TypeError)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(L=lagrangians, params=param_lists, holonomic=constraint_lists)
 def test_model_accepts_or_raises_a_documented_error(L, params, holonomic):

@@ -406,6 +406,7 @@ def test_ctrl_c_lands_quickly_during_a_long_c_run(tiny_c):
     assert latency < 0.5, latency   # chunks of ~0.05 s; generous for a loaded machine
 
 
+@pytest.mark.slow
 def test_build_folder_of_a_killed_compile_is_cleaned_up(tmp_path):
     """kill -9 mid-compile leaves a ``.build-*`` folder; a later build removes it once it is stale
     (older than an hour: a younger one may belong to a build still running in another process)."""

@@ -209,6 +209,7 @@ def _point_work(a, b):
     return {"x": a * b, "pid": os.getpid()}
 
 
+@pytest.mark.slow
 def test_embedded_sweep_of_a_callable_runs_on_worker_processes():
     """The embedded engine sends a picklable callable's tasks to spawned processes:
     the numbers equal an in-process run (workers=1), computed in the worker processes."""
@@ -223,6 +224,7 @@ def test_embedded_sweep_of_a_callable_runs_on_worker_processes():
     assert os.getpid() not in pids and 1 <= len(pids) <= 2, pids   # which worker takes a task is the pool's choice
 
 
+@pytest.mark.slow
 def test_sweep_of_trajectory_problem_with_continuation():
     """Cart-pole swing-up over the pole mass: continuation along it gives the same optima as cold
     starts, with fewer Ipopt iterations in total."""
@@ -323,6 +325,7 @@ def test_batch_round_off_warning_once_per_simulator(dp):
     assert len([x for x in w if issubclass(x.category, solvers.AccuracyWarning)]) == 1
 
 
+@pytest.mark.slow
 def test_sweep_from_an_unguarded_script_says_why_its_workers_died(tmp_path):
     """A script that calls sweep() at its top level, without `if __name__ == '__main__':`: the
     spawned workers re-run it and die; the sweep records why in `error`, with the fix, and warns."""

@@ -47,6 +47,7 @@ _INTERRUPT = """
 """
 
 
+@pytest.mark.slow
 def test_sigint_ends_a_process_sweep_with_a_hanging_member_at_once():
     """Four members on two worker processes, one sleeping 120 s: SIGINT after the quick ones have
     finished ends the sweep within seconds (it waited for the hanging member), the finished
@@ -67,6 +68,7 @@ def test_sigint_ends_a_process_sweep_with_a_hanging_member_at_once():
     assert errors[2] == "interrupted: not run" and errors[0] == errors[1] == errors[3] == "", out
 
 
+@pytest.mark.slow
 def test_sigint_inside_ipopt_ends_a_problem_sweep():
     """A sweep over trajectory problems in this process (workers=1): SIGINT during a solve is a
     SolveInterrupted from the solve (not an OptimizationError 'may be infeasible'), which ends
@@ -111,6 +113,7 @@ def test_timeout_ends_one_member_and_the_study_goes_on():
     np.testing.assert_array_equal(np.asarray(ds["result"])[[0, 2]], [0.1, 0.2])
 
 
+@pytest.mark.slow
 def test_timeout_ends_an_ipopt_solve():
     """A trajectory problem's member past its timeout ends inside Ipopt (its interrupt check) and is
     recorded as timed out; the study then solves the next point."""

@@ -190,6 +190,7 @@ def _blade_exact(t, P, s0):
                      s0 * (1 - np.cos(W * t)) / W - G / W * (t / 2 - np.sin(2 * W * t) / (4 * W))]).T
 
 
+@pytest.mark.slow
 def test_moving_nonholonomic_constraint_all_routes():
     """A knife edge turned at the rate omega, A(t) v = 0: discrete Lagrange–d'Alembert with the
     midpoint constraint set (A at t_{k+1/2}) converges at order 2 to the closed form, and the
@@ -208,6 +209,7 @@ def test_moving_nonholonomic_constraint_all_routes():
     assert abs(fit_order(hs, errs) - 2) <= 0.15, errs
 
 
+@pytest.mark.slow
 def test_moving_nonholonomic_constraint_at_the_galerkin_nodes():
     """gauss2 with the constraints at the quadrature nodes (A(q_i, t_k + c_i h)): order 4 to the
     closed form, and the Dirac route gives the same trajectory."""

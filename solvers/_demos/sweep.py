@@ -1,6 +1,7 @@
 """Demo section: a stability map of the double pendulum, swept on a local Dask cluster."""
 from __future__ import annotations
 
+import asyncio
 import time
 from pathlib import Path
 
@@ -21,6 +22,17 @@ def summary(batch) -> dict:
     E = batch.invariants["energy"]
     return {"energy_error": np.nanmax(np.abs(E - E[:, :1]), axis=1),
             "max_theta2": np.nanmax(np.abs(batch["q"][:, :, 1]), axis=1)}
+
+
+async def _stop_workers(cluster, timeout: float) -> None:
+    """Stop every worker of ``cluster`` and wait up to ``timeout`` s for each process to exit.
+
+    The cluster's own close gives a worker process 4 s (0.8 x the nanny's default 5 s) to exit
+    and then kills it with "Worker process still alive after 4.0 seconds, killing": on a loaded
+    machine the exit of a process that imported sympy and CasADi can take that long. Stopped here
+    first (after the client, before the scheduler) each exits on its own; the cluster's close then
+    finds no worker left to kill."""
+    await asyncio.gather(*(w.close(timeout=timeout) for w in list(cluster.workers.values())))
 
 
 def run(outdir: Path) -> list[str]:
@@ -49,16 +61,20 @@ def run(outdir: Path) -> list[str]:
     if can_ship:
         from distributed import Client, LocalCluster
 
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
-                Client(cluster) as client:
-            t_up = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            ds = solvers.sweep(sim, grid, client=client, **kw)
-            where = f"LocalCluster, 2 worker processes (start-up {t_up:.1f} s)"
+        # shut down in order: the client, then the workers (waiting for their processes to exit),
+        # then the scheduler (leaving the outer block)
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+            with Client(cluster) as client:
+                t_up = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                ds = solvers.sweep(sim, grid, client=client, **kw)
+                wall = time.perf_counter() - t0
+                where = f"LocalCluster, 2 worker processes (start-up {t_up:.1f} s)"
+            cluster.sync(_stop_workers, cluster, 60)
     else:
         ds = solvers.sweep(sim, grid, **kw)
+        wall = time.perf_counter() - t0
         where = f"embedded engine (this process, every core): the compiled Simulator does not pickle yet ({why})"
-    wall = time.perf_counter() - t0
     n = N_GRID * N_GRID
     err = ds["energy_error"].values
     ok = ds["failed_step"].values < 0

@@ -13,7 +13,6 @@ from __future__ import annotations
 import re
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from dmech.derive import DiscreteEquations
 
@@ -80,6 +79,8 @@ def _spline(t, y):
     keep = np.concatenate([[True], np.diff(t) > 1e-14 * max(1.0, abs(t[-1]))])
     t, y = t[keep], y[keep]
     if t.size >= 4:
+        from scipy.interpolate import CubicSpline   # lazily: scipy.interpolate costs ~0.4 s of import
+
         return CubicSpline(t, y, axis=0, extrapolate=True)
     if t.size >= 2:
         return lambda s: np.stack([np.interp(s, t, y[:, j]) for j in range(y.shape[1])], axis=-1)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import brentq
 
 from ._compile import H_STEPS
 from ._family import OrbitFamily
@@ -206,6 +205,8 @@ def _manifold_point(family: OrbitFamily, xs, v, mult, delta, step, eps, q, tvec)
 
     def tang(la, k):
         return float((image(np.exp(la), k) - q) @ tvec)
+
+    from scipy.optimize import brentq   # lazily: scipy.optimize is slow to import
 
     k0 = max(1, int(np.ceil(np.log(np.linalg.norm(q - xs) / delta) / np.log(mult))))
     lo, hi = np.log(delta), np.log(delta * mult)
