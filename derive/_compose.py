@@ -36,7 +36,8 @@ size m * n_unknowns (cheap for the mechanical systems here).
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Sequence
+from types import MappingProxyType
+from typing import Mapping, Sequence
 
 import mpmath
 import sympy as sp
@@ -67,7 +68,7 @@ def triple_jump(order: int) -> tuple[sp.Expr, ...]:
 
 
 #: Named compositions: name -> (coefficients, order gained from a symmetric order-2 base).
-COMPOSITIONS = {"triple_jump4": (triple_jump(4), 4), "triple_jump6": (triple_jump(6), 6)}
+COMPOSITIONS: Mapping[str, tuple] = MappingProxyType({"triple_jump4": (triple_jump(4), 4), "triple_jump6": (triple_jump(6), 6)})
 
 
 def compose(steps: "DiscreteEquations | Sequence[DiscreteEquations]", gammas: Sequence, *,

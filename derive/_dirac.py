@@ -26,6 +26,8 @@ constraint directions (see docs/lagrange_dirac.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping
 
 import sympy as sp
 
@@ -47,7 +49,7 @@ CONSTRAINT_SETS = ("+", "-", "midpoint", "nodes")
 #: Initial data: (q0, v0) with p0 = dL/dv(q0, v0); (q0, p0); or q0 alone when dL/dv depends on q only.
 INITIAL_DATA = ("qv", "qp", "q")
 #: L_d = h L o phi^+ (left point) and h L o phi^- (right point), the source's discrete Lagrangians.
-RULE_ALIASES = {"phi+": "left", "phi-": "right"}
+RULE_ALIASES: Mapping[str, str] = MappingProxyType({"phi+": "left", "phi-": "right"})
 
 _REFERENCE = ("Peng & Yoshimura, Discrete Dirac structures and discrete Lagrange–Dirac dynamical systems "
               "in mechanics, arXiv:2411.09530; Leok & Ohsawa, FoCM 11 (2011); docs/design.md §1.3")
@@ -498,6 +500,9 @@ def _assemble(model, rule_, cur, h, initial, state, update, residual, unknowns, 
         time=tb["time"],
         clock=tb["clock"],
         adjoint=adjoint,
+        # p_0 = dL/dv(q_0, v_0) must keep v_0; a degenerate L's map is singular by design
+        legendre=((state.names[1],), ("v",)) if initial == "qv" and not model.degenerate else None,
+        forced=bool(model.forces),
     )
 
 

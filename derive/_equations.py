@@ -189,6 +189,15 @@ class DiscreteEquations:
         symmetric step (:attr:`symmetric`), e.g. ``lagrange_dirac[-]/midpoint`` for
         ``lagrange_dirac[+]/midpoint`` on a nonholonomic model. None if not known.
         :func:`derive.compose` proves a composition's order from it (docs/design.md, "Composition").
+    forced : bool
+        The model has generalised forces (or torques): the energy changes by their work even
+        without inputs or explicit time, so the solvers do not test it for conservation.
+    legendre : tuple (state block names, initial-data block names) or None
+        The continuous Legendre map that turns the initial data into the state, e.g.
+        ``(("p",), ("v",))``: p_0 = dL/dv(q_0, v_0). The solvers check at every run from initial
+        data that d(those state blocks)/d(those data blocks) is non-singular (else the initial
+        velocity would be lost). None where there is no such map (momenta given directly,
+        degenerate Lagrangians, whose Legendre map is singular by design).
 
     Notes
     -----
@@ -219,6 +228,8 @@ class DiscreteEquations:
     time: sp.Symbol | None = None
     clock: sp.Expr | None = None
     adjoint: str | None = None
+    legendre: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    forced: bool = False
 
     @property
     def key(self) -> str:
@@ -240,6 +251,10 @@ class DiscreteEquations:
                 problems.append(f"the time symbol {self.time} must be initial data (block 't')")
             if not self.clock.free_symbols <= {*self.state.flat(), self.h}:
                 problems.append(f"clock {self.clock} must be an expression of the state and h only")
+        if self.legendre is not None:
+            rows, cols = self.legendre
+            if not (set(rows) <= set(self.state.names) and set(cols) <= set(self.initial_data.names)):
+                problems.append(f"legendre {self.legendre} must name state blocks and initial-data blocks")
         if self.residual.shape != (self.unknowns.size, 1):
             problems.append(f"residual has shape {self.residual.shape}, expected ({self.unknowns.size}, 1)")
         if self.update.sizes != self.state.sizes:

@@ -210,6 +210,8 @@ def _position_momentum(model: Model, rule: Rule, discrete_constraint, scheme: st
         functions=Ld.functions,
         time=tb["time"],
         clock=tb["clock"],
+        legendre=(("p",), ("v",)),
+        forced=bool(model.forces),
         # unconstrained (forces and explicit time allowed): L_d of a symmetric rule is self-adjoint,
         # L_d*(q0, q1; h) = -L_d(q1, q0; -h) = L_d, and so is the step; constraints: not established
         adjoint=(step_key(scheme, rule.name) if rule.symmetric and not (model.holonomic or model.nonholonomic)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import sympy as sp
 
@@ -42,8 +43,8 @@ from ._symbols import internal, internals
 __all__ = ["Advected", "Shape", "ReducedModel", "euler_poincare", "EP_RULES"]
 
 #: Rules offered by :func:`euler_poincare`: name -> (b0, b1, order, symmetric).
-EP_RULES = {"left": (sp.S.One, sp.S.Zero, 1, False), "right": (sp.S.Zero, sp.S.One, 1, False),
-            "trapezoid": (sp.S.Half, sp.S.Half, 2, True)}
+EP_RULES: Mapping[str, tuple] = MappingProxyType({"left": (sp.S.One, sp.S.Zero, 1, False), "right": (sp.S.Zero, sp.S.One, 1, False),
+            "trapezoid": (sp.S.Half, sp.S.Half, 2, True)})
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,9 +63,9 @@ class Advected:
     """
 
     name: str
-    symbols: tuple[sp.Symbol, ...]
+    symbols: Sequence[sp.Symbol]     # any sequence in, stored as tuples
     representation: Representation
-    spatial: tuple[sp.Expr, ...]
+    spatial: Sequence[sp.Expr]
 
     def __post_init__(self):
         no_strings((self.symbols, self.spatial), f"Advected {self.name!r}")   # before sympify
@@ -77,8 +78,8 @@ class Shape:
     """The vector space Q the group acts on: body position eta = g^{-1} q and body velocity
     nu = g^{-1} q_dot, with the representation giving the action."""
 
-    eta: tuple[sp.Symbol, ...]
-    nu: tuple[sp.Symbol, ...]
+    eta: Sequence[sp.Symbol]     # any sequence in, stored as tuples
+    nu: Sequence[sp.Symbol]
     representation: Representation
 
     def __post_init__(self):
@@ -129,14 +130,14 @@ class ReducedModel:
     """
 
     group: MatrixGroup
-    xi: tuple[sp.Symbol, ...]
+    xi: Sequence[sp.Symbol]     # any sequence in (the docs pass lists), stored as tuples
     lagrangian: sp.Expr
-    params: tuple[sp.Symbol, ...] = ()
-    advected: tuple[Advected, ...] = ()
+    params: Sequence[sp.Symbol] = ()
+    advected: Sequence[Advected] = ()
     shape: Shape | None = None
-    torques: tuple[sp.Expr, ...] = ()
-    forces: tuple[sp.Expr, ...] = ()
-    inputs: tuple[sp.Symbol, ...] = ()
+    torques: Sequence[sp.Expr] = ()
+    forces: Sequence[sp.Expr] = ()
+    inputs: Sequence[sp.Symbol] = ()
     name: str = "reduced"
     algebra_name: str = "xi"
     kelvin_noether: "dict[str, Sequence[sp.Expr]] | tuple" = ()
@@ -574,4 +575,7 @@ def euler_poincare(model: ReducedModel, tau: GroupMap, rule: "str | Rule" = "lef
         # the trapezoid l^d_k is symmetric under reversal (tau(-xi) = tau(xi)^{-1}, checked for
         # every group map): the step is its own adjoint
         adjoint=step_key(f"euler_poincare[{tau.name}]", rule_name) if symmetric else None,
+        # mu_0 = dl/dxi (and pi_0 = dl/dnu) must keep xi_0 (and nu_0)
+        legendre=(("mu", "pi"), (an, "nu")) if Q else (("mu",), (an,)),
+        forced=bool(m.torques or m.forces),
     )

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping
 
 import sympy as sp
 
@@ -141,7 +143,7 @@ def derived_gauss_legendre(s: int) -> tuple[tuple, tuple]:
     return nodes, tuple(weights)
 
 
-RULES = {"midpoint": midpoint, "trapezoid": trapezoid, "left": left, "right": right}
+RULES: Mapping[str, Rule] = MappingProxyType({"midpoint": midpoint, "trapezoid": trapezoid, "left": left, "right": right})
 
 
 def get_rule(rule: "str | Rule") -> Rule:

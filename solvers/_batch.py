@@ -23,6 +23,9 @@ from typing import TYPE_CHECKING, Mapping
 import numpy as np
 
 from ._checks import positive_int, start_time, step_count, step_size
+from ._functions import LEGENDRE_CHECK
+from ._kernel import singular
+from ._layout import legendre_message
 from ._params import real_array as _floats
 from ._progress import AccuracyWarning, progress_bar, warn_once
 from ._trajectory import BatchTrajectory
@@ -188,12 +191,29 @@ def _check_consistency(sim: "Simulator", cons: np.ndarray) -> None:
         worst = np.abs(cons[i:i + size]).max(axis=0)
         i += size
         bad = np.flatnonzero(~(worst <= CONSISTENCY_TOL))
+        if bad.size and cname == LEGENDRE_CHECK:
+            raise ValueError(f"run_batch: members {bad[:10].tolist()}{' ...' if bad.size > 10 else ''}: "
+                             + legendre_message(sim.eqs, "of those members"))
         if bad.size:
             problems.append(f"the {cname} in members {bad[:10].tolist()}{' ...' if bad.size > 10 else ''} "
                             f"(max {np.nanmax(worst[bad]):.2e} > {CONSISTENCY_TOL:g})")
     if problems:
         raise ValueError("run_batch: initial data violate " + "; ".join(problems) + ". Give initial data on "
                          "the constraint set, or pass check_initial=False to start from them anyway.")
+
+
+def _check_legendre(sim: "Simulator", D: np.ndarray, P: np.ndarray, h: float, B: int) -> None:
+    """The Legendre map's test of each member (maps too large for the generated init's check)."""
+    f = sim.functions.legendre
+    Pm = P if P.shape[0] == B else np.repeat(P[:1], B, axis=0)
+    H = np.asarray(f.map(B)(D.T, Pm.T, h), dtype=float)
+    n = H.shape[0]
+    H = H.reshape(n, B, n).transpose(1, 0, 2)
+    ok = np.isfinite(H).all(axis=(1, 2))
+    bad = np.flatnonzero(ok & singular(np.where(ok[:, None, None], H, 1.0)))
+    if bad.size:
+        raise ValueError(f"run_batch: members {bad[:10].tolist()}{' ...' if bad.size > 10 else ''}: "
+                         + legendre_message(sim.eqs, "of those members"))
 
 
 # -- running ---------------------------------------------------------------------------------------
@@ -227,6 +247,8 @@ def run_batch(sim: "Simulator", *, h: float, steps: int, params: Mapping | None 
     for k, v in initial.items():   # members per initial-data block (q0= or q=, as _data_matrix reads them)
         lead[k] = _members(v, sizes.get(k[:-1] if k.endswith("0") and k[:-1] in sizes else k), f"initial data {k}")
     B = _batch_size(lead)
+    if check_initial and state0 is None and sim.functions.legendre is not None:
+        _check_legendre(sim, _data_matrix(sim, B, initial), P, h, B)
     start = time.perf_counter()
     if sim.library is not None:   # initial states in C too, unless the members start from states
         D = _data_matrix(sim, B, initial) if state0 is None else None

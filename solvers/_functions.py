@@ -16,7 +16,8 @@ from dmech.derive import DiscreteEquations
 from ._trajectory import SolverError
 from ._translate import Translator
 
-__all__ = ["StepFunctions", "build_functions", "convergence_measure"]
+__all__ = ["StepFunctions", "build_functions", "convergence_measure", "LEGENDRE_CHECK", "legendre_singular",
+           "legendre_jacobian"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,10 @@ class StepFunctions:
     keep_factors: bool | None = None
     #: ``<name>_residual_jacobian(z, x, u, p, h) -> (r, drdz)``: both at one iterate (None: not built)
     residual_jacobian: ca.Function | None = None
+    #: ``legendre(d, p, h) -> H``, the Jacobian of the equations' Legendre map at the initial data,
+    #: where it is checked in Python (more than LEGENDRE_IN_C rows); None: checked by ``init``
+    #: (its last consistency entry) or not at all
+    legendre: ca.Function | None = None
 
     @functools.cached_property
     def keep_jacobian(self) -> bool:
@@ -323,6 +328,90 @@ def _node_structured(eqs: DiscreteEquations, env: dict, args: list, names: list)
     return newton_residual, jacobian, residual_jacobian
 
 
+#: name of the consistency entry that flags a singular Legendre map at the initial data
+LEGENDRE_CHECK = "Legendre map"
+
+
+def legendre_jacobian(eqs: DiscreteEquations, x0: ca.SX, d: ca.SX) -> ca.SX | None:
+    """d(state blocks)/d(data blocks) of ``eqs.legendre`` at the initial data (e.g. dp0/dv0 =
+    d2L/dv2), from the initial state ``x0(d)``; None when the equations name no Legendre map."""
+    if eqs.legendre is None:
+        return None
+    rows_named, cols_named = eqs.legendre
+
+    def indices(blocks, names):
+        out, i = [], 0
+        for n, size in blocks.sizes.items():
+            if n in names:
+                out += range(i, i + size)
+            i += size
+        return out
+
+    rows, cols = indices(eqs.state, rows_named), indices(eqs.initial_data, cols_named)
+    if not rows or len(rows) != len(cols):
+        return None
+    return ca.jacobian(x0[rows], d)[:, cols]
+
+
+def legendre_singular(H: ca.SX) -> ca.SX:
+    """1 where the square matrix ``H`` (a velocity Hessian, symmetric) is singular to working
+    precision, else 0: a pivot of its factorisation is <= n eps max|H_ij| (an all-zero H
+    included; the C driver's pivot test of the Newton matrix). Unrolled in SX, so the generated
+    init function computes it in C. Up to :data:`LEGENDRE_PIVOTING` rows it is LU with partial
+    pivoting; above, LDL^T without pivoting (n^3/6 operations: LU's row swaps are n^3 if_else
+    nodes, which doubled the C of a 20-link chain), exact for the definite Hessians of mechanics
+    and reporting as singular a symmetric H whose leading principal minor vanishes. NaN entries
+    give 0 (the state's finiteness check reports them)."""
+    n = H.size1()
+    A = [[H[i, j] for j in range(n)] for i in range(n)]
+    scale = ca.mmax(ca.fabs(H)) if n > 1 else ca.fabs(H[0, 0])
+    pivots = []
+    if n <= LEGENDRE_PIVOTING:
+        for k in range(n):
+            for i in range(k + 1, n):   # bring the largest |A[i][k]|, i >= k, to row k
+                swap = ca.fabs(A[i][k]) > ca.fabs(A[k][k])
+                for j in range(k, n):
+                    a, b = A[k][j], A[i][j]
+                    A[k][j], A[i][j] = ca.if_else(swap, b, a), ca.if_else(swap, a, b)
+            pivot = A[k][k]
+            pivots.append(pivot)
+            inv = ca.if_else(pivot == 0, 0, 1 / pivot)
+            for i in range(k + 1, n):
+                f = A[i][k] * inv
+                for j in range(k + 1, n):
+                    A[i][j] = A[i][j] - f * A[k][j]
+    else:
+        # W[i][j] = L_ij d_j (row i of L D), so that each entry costs one multiply-add per term
+        W = [[None] * n for _ in range(n)]
+        Lf = [[None] * n for _ in range(n)]
+        for k in range(n):
+            for i in range(k, n):
+                acc = A[i][k]
+                for j in range(k):
+                    acc = acc - W[i][j] * Lf[k][j]
+                W[i][k] = acc
+            dk = W[k][k]
+            pivots.append(dk)
+            inv = ca.if_else(dk == 0, 0, 1 / dk)
+            for i in range(k + 1, n):
+                Lf[i][k] = W[i][k] * inv
+    smallest = ca.mmin(ca.fabs(ca.vertcat(*pivots))) if n > 1 else ca.fabs(pivots[0])
+    return ca.if_else(smallest <= n * EPS * scale, 1, 0)
+
+
+#: the size up to which :func:`legendre_singular` pivots
+LEGENDRE_PIVOTING = 4
+
+#: Legendre maps up to this size are checked inside the generated init (unrolled factorisation,
+#: ~n^3/3 operations: a 10-link chain's init 399 -> 2344 operations); larger ones by numpy
+#: (``StepFunctions.legendre``), whose cost is then small beside a run's
+LEGENDRE_IN_C = 10
+
+
+#: double precision's unit round-off (2^-52)
+EPS = 2.0 ** -52
+
+
 def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int = 50,
                     rtol: float = 4e-15, node_calls: bool = False,
                     block_ops: int = JACOBIAN_BLOCK_OPS, keep_jacobian: bool | None = None) -> StepFunctions:
@@ -366,6 +455,15 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
     x0 = Ti(eqs.initial_state.flat())
     zg0 = Ti(eqs.initial_guess.flat())
     cons = Ti([e for m in eqs.consistency.values() for e in m])
+    consistency_sizes = {k: m.rows * m.cols for k, m in eqs.consistency.items()}
+    hessian = legendre_jacobian(eqs, x0, d)
+    legendre = None
+    if hessian is not None and hessian.size1() <= LEGENDRE_IN_C:
+        # one more consistency entry, computed by the generated init: 1 where the map is singular
+        cons = ca.vertcat(cons, legendre_singular(hessian))
+        consistency_sizes[LEGENDRE_CHECK] = 1
+    elif hessian is not None:   # its factorisation would outgrow the rest of the C: numpy checks it
+        legendre = ca.Function(f"{name}_legendre", [d, p, h], [ca.cse(hessian)], ["d", "p", "h"], ["H"])
 
     args, names = [z, x, u, p, h], ["z", "x", "u", "p", "h"]
     residual = ca.Function(f"{name}_residual", args, [r], names, ["r"])
@@ -389,9 +487,9 @@ def build_functions(eqs: DiscreteEquations, *, tol: float = 1e-12, max_iter: int
         eqs=eqs, residual=residual, init=init, update=update, warm=warm_f,
         newton_residual=c_residual, c_jacobian=c_jacobian, invariants=invariants,
         invariant_sizes={k: m.rows * m.cols for k, m in eqs.invariants.items()},
-        consistency_sizes={k: m.rows * m.cols for k, m in eqs.consistency.items()},
+        consistency_sizes=consistency_sizes,
         tol=tol, max_iter=max_iter, rtol=float(rtol), jacobian_parts=parts, jacobian_columns=cols,
-        keep_factors=keep_jacobian, residual_jacobian=c_residual_jacobian)
+        keep_factors=keep_jacobian, residual_jacobian=c_residual_jacobian, legendre=legendre)
     if c_residual_jacobian is None and not parts and not functions.keep_jacobian:
         # (built only where the driver uses it: its CSE is a second pass over the Jacobian)
         functions = dataclasses.replace(functions, residual_jacobian=ca.Function(

@@ -83,12 +83,15 @@ class RunResult:
         return dataclasses.replace(self, INV=INV)
 
 
-def first_bad(X1: np.ndarray, Z: np.ndarray, R: np.ndarray) -> int:
-    """Index of the first step whose next state, unknowns or residual is not finite, else -1.
+def first_bad(X1: np.ndarray, Z: np.ndarray, R: np.ndarray, INV: np.ndarray | None = None) -> int:
+    """Index of the first step whose next state, unknowns, residual (or invariants, where given:
+    the VM; the C driver checks its own) is not finite, else -1.
 
     Checked in numpy, so it holds even when user cflags such as -ffast-math remove the C
     driver's own isfinite tests."""
     bad = ~np.isfinite(R)
+    if INV is not None and INV.size:
+        bad |= ~np.isfinite(INV).all(axis=1)
     if X1.size:
         bad |= ~np.isfinite(X1).all(axis=1)
     if Z.size:

@@ -14,12 +14,56 @@ import numpy as np
 from dmech.derive import DiscreteEquations
 
 from ._checks import finite, vector
+from ._functions import LEGENDRE_CHECK
 from ._kernel import RunResult
 from ._params import ParamBinder, real_array
 from ._trajectory import PackedLayout, Trajectory
 from .native._abi import CONSISTENCY_TOL, HEADER
 
-__all__ = ["RunLayout", "spans"]
+__all__ = ["RunLayout", "spans", "legendre_message", "SingularLegendre", "unresolved_message", "ENERGY_DRIFT", "ENERGY_JUMP"]
+
+
+#: Spread of the energy of an autonomous unforced run, as a fraction of its scale, beyond which
+#: the steps are reported as not resolving the motion (RunLayout.unresolved_energy)
+ENERGY_DRIFT = 0.1
+#: The largest one-step change of the energy of a forced, driven or time-dependent run, as a
+#: fraction of the run's energy scale, beyond which the steps are reported
+ENERGY_JUMP = 0.25
+
+
+#: invariants that mark nonholonomic (not symplectic) steps: their energy is tested for jumps only
+NONHOLONOMIC = frozenset({"nonholonomic_violation", "constraint"})
+#: Energy changes up to this (absolute) are never reported: round-off of a motion at rest
+ENERGY_FLOOR = 1e-12
+
+
+def unresolved_message(name: str, h: float, what: str) -> str:
+    """The AccuracyWarning text for a run whose steps do not resolve the motion."""
+    return (f"{name}: the step h = {h:g} does not resolve the motion: {what}. Newton met its tolerance, but on "
+            "discrete equations whose solution no longer follows the continuous motion (for large h, another "
+            "of their roots). Run again with a smaller h (e.g. h/10) and compare. To silence this warning: "
+            "warnings.filterwarnings('ignore', category=dmech.solvers.AccuracyWarning).")
+
+
+class SingularLegendre(ValueError):
+    """The Legendre map is singular at the initial data (the constraints hold there).
+    ``start``: (x0, zg0) the data give, set by the Simulator, which runs from them first: a run
+    that fails anyway (a zero mass: singular Newton matrix at step 0) reports its SolverError, and
+    one that does not is refused with this error."""
+
+    start = None
+
+
+def legendre_message(eqs: DiscreteEquations, where: str) -> str:
+    """The error for initial data at which the Legendre map of ``eqs`` is singular."""
+    rows, cols = eqs.legendre or (("p",), ("v",))
+    state, data = "/".join(rows), "/".join(f"{c}0" for c in cols)
+    return (f"{eqs.name}: the Legendre map {data} -> {state} (the momentum d(L)/d(velocity)) is singular at the "
+            f"initial data{' ' + where if where else ''}: its Jacobian d{state}/d{data} (the velocity Hessian) has "
+            f"a zero pivot, so the state cannot hold the {data} given and the run would silently start from "
+            "another motion. Start from initial data where the velocity Hessian is regular, give the momentum "
+            "directly where the scheme allows it (derive.lagrange_dirac(model, rule, initial='qp'), run with "
+            "q0=, p0=), or pass check_initial=False to start from the state these data give anyway.")
 
 
 def spans(sizes: Mapping[str, int]) -> tuple[tuple[str, int, int], ...]:
@@ -75,6 +119,14 @@ class RunLayout:
         s = self.sizes
         self.base = HEADER + s["p"] + s["d"] + s["x"] + s["z"] + s["cons"]   # where X starts in a packed buffer
         self.per_step = s["x"] + s["z"] + 3 + s["inv"]                        # X, Z, R, TOL, INV, NIT
+        #: (energy column, how to form ~2T) or (None,): what unresolved_energy reads
+        self.energy = self.energy_columns() or (None,)
+        # a variational (symplectic) step of an autonomous model without forces or inputs: its
+        # energy error stays bounded; nonholonomic steps are not symplectic (their energy may
+        # drift at the order of the discrete constraint, e.g. Delta^{d+}: first order)
+        #: whether unresolved_energy tests the energy's spread (else its one-step changes)
+        self.conservative = not (eqs.forced or eqs.time is not None or eqs.inputs.size
+                                 or NONHOLONOMIC & set(eqs.invariants))
         self.packed = PackedLayout(self.state_spans, self.unknown_spans, self.input_spans, self.invariant_spans,
                                    self.binder.names, self.clock, s["x"], s["z"], s["inv"], self.base)
 
@@ -132,17 +184,116 @@ class RunLayout:
         parts = self.data_parts(initial)
         D[:] = np.concatenate(parts) if parts else D[:0]
 
-    def check_consistency(self, cons: np.ndarray) -> None:
-        """Raise when the initial data violate the constraints (``cons``: their residuals)."""
+    def check_consistency(self, cons: np.ndarray, data: np.ndarray | None = None) -> None:
+        """Raise when the initial data violate the constraints (``cons``: their residuals) or
+        their Legendre map is singular (``data``: the flat initial data, named in the message)."""
         if cons.size and not np.all(np.abs(cons) <= CONSISTENCY_TOL):   # NaN fails this test too
-            for cname, a, b in self.consistency_spans:
+            # the constraints first, then the Legendre map (SingularLegendre: its own error)
+            for cname, a, b in sorted(self.consistency_spans, key=lambda span: span[0] == LEGENDRE_CHECK):
                 val = cons[a:b]
+                if cname == LEGENDRE_CHECK and not np.all(np.abs(val) <= CONSISTENCY_TOL):
+                    raise SingularLegendre(legendre_message(self.eqs, self.data_text(data)))
                 if not np.all(np.abs(val) <= CONSISTENCY_TOL):
                     raise ValueError(
                         f"initial data violate the {cname}: residual {val} (max {np.max(np.abs(val)):.2e} > "
                         f"{CONSISTENCY_TOL:g}{' or not finite' if not np.all(np.isfinite(val)) else ''}). Give "
                         "initial data on the constraint set (project them yourself), or pass check_initial=False "
                         "to start from them anyway.")
+
+    def data_text(self, data: np.ndarray | None) -> str:
+        """``q0 = [...], v0 = [...]`` for a message ('' without data)."""
+        if data is None:
+            return ""
+        out, i = [], 0
+        for n, size in self.data_blocks:
+            out.append(f"{n}0 = {np.asarray(data[i:i + size]).tolist()}")
+            i += size
+        return ", ".join(out)
+
+    # -- whether the steps resolved the motion ---------------------------------------------------------
+    def energy_columns(self):
+        """(energy column in the invariants, the blocks whose products give about twice the kinetic
+        energy: ("dq", q spans, p spans) for p . dq/h, ("z", momentum spans in the state, velocity
+        spans in the unknowns) for mu . xi, or None) for :meth:`unresolved_energy`; None when the
+        equations report no energy. Computed once per layout."""
+        col = next((a for name, a, b in self.invariant_spans if name == "energy" and b - a == 1), None)
+        if col is None:
+            return None
+        st = {name: (a, b) for name, a, b in self.state_spans}
+        q, p = st.get("q"), st.get("p")
+        if q is not None and p is not None and q[1] - q[0] == p[1] - p[0]:
+            return col, ("dq", [q], [p])
+        # momenta of the Legendre map in the state, their velocities among the unknowns (mu . xi)
+        un = {name: (a, b) for name, a, b in self.unknown_spans}
+        rows, cols = self.eqs.legendre or ((), ())
+        if rows and all(r in st for r in rows) and all(c in un for c in cols) and \
+                [st[r][1] - st[r][0] for r in rows] == [un[c][1] - un[c][0] for c in cols]:
+            return col, ("z", [st[r] for r in rows], [un[c] for c in cols])
+        return col, None
+
+    def energy_change(self, E: np.ndarray) -> float | None:
+        """The common case of :meth:`unresolved_energy` in one pass: None when the energies ``E``
+        change within the bound on |E| alone (the scale is at least max|E|), else the change
+        (the spread, or the largest one-step change). Short runs go through Python lists: two
+        numpy reductions of 10 values cost more than the rest of a 10-step run's Python. NaN
+        compares False (the finiteness checks report it)."""
+        if len(E) < 2:
+            return None
+        if len(E) <= 64:
+            El = E.tolist()
+            hi, lo = max(El), min(El)
+            change = hi - lo if self.conservative else max(abs(b - a) for a, b in zip(El, El[1:]))
+        else:
+            hi, lo = float(E.max()), float(E.min())
+            change = hi - lo if self.conservative else float(np.abs(np.diff(E)).max())
+        bound = ENERGY_DRIFT if self.conservative else ENERGY_JUMP
+        if not change > max(bound * max(abs(hi), abs(lo)), ENERGY_FLOOR):
+            return None
+        return change
+
+    def unresolved_energy(self, INV: np.ndarray, X: np.ndarray, h: float, k: int = 1,
+                          Z: np.ndarray | None = None) -> str | None:
+        """A description of how the energy shows that the steps did not resolve the motion, or
+        None. ``INV`` (rows, n_inv): the invariants of the kept steps; ``X`` (rows + 1, n_x): the
+        kept states; rows are ``k`` steps apart.
+
+        The energy's scale is S = max(max_j |E_j|, max_j |p_j . (q_{j+1} - q_j)| / (k h)): the
+        second term, about twice the largest kinetic energy, keeps S away from zero when E is
+        (a pendulum released at the height of its pivot). Changes up to ENERGY_FLOOR are never
+        reported (round-off of a motion at rest). For an
+        autonomous model without forces or inputs the energy of the schemes' state oscillates
+        boundedly about its initial value (variational steps; not the nonholonomic ones); a spread max E - min E above ENERGY_DRIFT S says the
+        steps did not follow the motion. Forced, driven or time-dependent models may gain or
+        lose energy: only a single step that changes it by more than ENERGY_JUMP S is reported."""
+        col, kinetic = self.energy if len(self.energy) == 2 else (None, None)
+        if col is None or len(INV) < 2:
+            return None
+        E = INV[:, col]
+        change = self.energy_change(E)
+        if change is None:
+            return None
+        conservative = self.conservative
+        bound = ENERGY_DRIFT if conservative else ENERGY_JUMP
+        S = float(np.abs(E).max())
+        rows = len(E)
+        if kinetic is not None and (kinetic[0] == "dq" or Z is not None):   # about twice the kinetic energy
+            kind, moms, vels = kinetic
+            two_t = np.zeros(rows)
+            for (a, b), (c, d) in zip(moms, vels):
+                if kind == "dq":   # p_j . (q_{j+1} - q_j) / (k h)
+                    two_t += np.einsum("ij,ij->i", X[:rows, c:d], X[1:rows + 1, a:b] - X[:rows, a:b]) / (k * h)
+                else:              # mu_j . xi_j (the velocities are unknowns of the step)
+                    two_t += np.einsum("ij,ij->i", X[:rows, a:b], Z[:rows, c:d])
+            S = max(S, float(np.abs(two_t).max()))
+        if not change > bound * S:
+            return None
+        if conservative:
+            return (f"the energy spreads over {change:.3g} ({change / S:.0%} of its scale {S:.3g}), though the "
+                    "model conserves it and the scheme's energy error stays bounded where the steps resolve "
+                    "the motion")
+        j = int(np.abs(np.diff(E)).argmax())
+        return (f"the energy changes by {change:.3g} in one step (stored step {j * k}, "
+                f"{change / S:.0%} of its scale {S:.3g} over the run)")
 
     def state_vector(self, state0: Mapping[str, object], what: str = "state0") -> np.ndarray:
         """The flat state from its blocks (exactly the state's block names)."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import ctypes
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -26,12 +27,12 @@ from . import _batch
 from ._checks import finite, positive_int, positive_real, start_time, vector
 from ._functions import StepFunctions, build_functions
 from ._kernel import FIRST_CHUNK, Kernel, RunResult, singular
-from ._layout import RunLayout
+from ._layout import RunLayout, SingularLegendre, legendre_message, unresolved_message
 from ._params import real_array
 from ._progress import AccuracyWarning, progress_bar, warn_once
 from ._trajectory import BatchTrajectory, SolverError, Trajectory, lazy_trajectory
 from ._vm import VMKernel
-from .native._abi import CONSISTENCY_TOL, HEADER, failure_kind, failure_reason
+from .native._abi import CONSISTENCY_TOL, HEADER, SLOT_NEWTON, failure_kind, failure_reason
 from .native._batch_driver import batch_source
 from .native._codegen import (DEFAULT_CFLAGS, CompileError, Library, build_library, build_sources, find_compiler,
                               library_sources, open_library, warn_fallback)
@@ -152,12 +153,31 @@ class Simulator:
     def _initial(self, initial: Mapping[str, object], p: np.ndarray, h: float, check: bool):
         parts = self.layout.data_parts(initial)
         x0, zg0, cons = self._init_values(parts, p, h)
+        singular_map = None
         if check:
-            self.layout.check_consistency(cons)
+            try:
+                self.layout.check_consistency(cons, np.concatenate(parts) if parts else None)
+                self._check_legendre(parts, p, h)
+            except SingularLegendre as e:
+                singular_map = e
         if not finite(x0):
             raise ValueError(f"the initial state {x0} computed from the initial data is not finite "
                              "(check the parameters: e.g. a zero mass or length)")
+        if singular_map is not None:
+            singular_map.start = (x0, zg0)
+            raise singular_map
         return x0, zg0
+
+    def _check_legendre(self, parts, p, h) -> None:
+        """The Legendre map's test for large maps (``functions.legendre``; small ones are tested
+        by the generated init, in its consistency entries): singular as the VM's Newton matrices."""
+        f = self.functions.legendre
+        if f is None:
+            return
+        data = np.concatenate(parts)
+        H = np.asarray(f(data, p, h), dtype=float)
+        if np.all(np.isfinite(H)) and singular(H[None])[0]:
+            raise SingularLegendre(legendre_message(self.eqs, self.layout.data_text(data)))
 
     def initial_state(self, p: np.ndarray, h: float, *, state0: Mapping[str, object] | None = None,
                       check_initial: bool = True, t0: float = 0.0, **initial) -> tuple[np.ndarray, np.ndarray]:
@@ -236,19 +256,64 @@ class Simulator:
             return self._run_packed(p, h, steps, u, start_time(t0), check_initial, state0, initial)
         p = self.layout.binder.vector(params)
         t0 = start_time(t0)
-        x0, zg0 = self.initial_state(p, h, state0=state0, check_initial=check_initial, t0=t0, **initial)
+        try:
+            x0, zg0 = self.initial_state(p, h, state0=state0, check_initial=check_initial, t0=t0, **initial)
+            singular_map = None
+        except SingularLegendre as e:   # run from it all the same: a run that fails reports its failure
+            if e.start is None:
+                raise
+            singular_map, (x0, zg0) = e, e.start
         U = self.layout.inputs(u, steps)
+        if steps >= LINEARIZE_STEPS:
+            self._check_step_angle(x0, zg0, U[0] if U.size else None, p, h)
         tic = time.perf_counter()
         with progress_bar(steps, verbose=verbose, desc=self.eqs.name, unit="step") as bar:
             out = (self.kernel or self.vm).run_chunks(x0, zg0, U, p, h, steps, k, bar)
         out = out.marked()
         traj = self.layout.trajectory(out, p, h, k, time.perf_counter() - tic, t0, self.tol, self.backend)
         if out.fail >= 0:
-            raise self._failure(out, traj, h, t0)
+            err = self._failure(out, traj, h, t0)
+            if singular_map is not None:
+                err.add_note(f"At the initial data: {singular_map}")
+            raise err
+        if singular_map is not None:   # it ran, from another motion than the one asked for
+            raise singular_map
         applied = out.extra.get("tolerance")
         if applied is not None and applied.size and float(applied.max()) > self.tol:
             self._warn_tolerance(applied)
+        what = self.layout.unresolved_energy(out.INV, out.X, h, k, out.Z)
+        if what is not None:
+            warnings.warn(unresolved_message(self.eqs.name, h, what), AccuracyWarning, stacklevel=2)
+        elif steps < LINEARIZE_STEPS and out.extra.get("newton_iterations", np.zeros(1)).mean() > NEWTON_SIGN:
+            self._check_step_angle(x0, zg0, U[0] if U.size else None, p, h)
         return traj
+
+    def _check_step_angle(self, x0, zg0, u0, p, h) -> None:
+        """Before a long run: warn when the linearised step at the initial state turns a mode by
+        more than STEP_ANGLE per step (|log lambda| of the eigenvalues of dx_{k+1}/dx_k: h omega
+        for a resolved oscillation, h sigma for growth), i.e. fewer than 4 steps per period.
+        Only for equations with a Legendre map (``eqs.legendre``): the state of a degenerate
+        Lagrangian's Dirac step holds directions off its primary constraint p = dL/dv(q), in
+        which the midpoint step has the eigenvalue -1 (Lotka-Volterra), and they are not motion."""
+        if self.eqs.legendre is None:
+            return
+        try:   # one call: the Newton step from the run's own first guess and its derivative
+            A = np.asarray(self._linearization_function()(x0, zg0, np.zeros(0) if u0 is None else u0, p, h)[0],
+                           dtype=float)
+            lam = np.linalg.eigvals(A) if np.isfinite(A).all() else np.zeros(0)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError):
+            return   # the run itself reports a step that cannot be solved
+        # strongly contracting directions (the constraints' projection: |lambda| ~ 1e-8, dissipation)
+        # are not motion, and a symplectic step's growing mode comes with a contracting partner
+        lam = lam[np.abs(lam) >= 0.5].astype(complex)
+        if not lam.size:
+            return
+        angle = float(np.hypot(np.maximum(np.log(np.abs(lam)), 0.0), np.abs(np.angle(lam))).max())
+        if angle > STEP_ANGLE:
+            warnings.warn(unresolved_message(
+                self.eqs.name, h, f"the linearised step at the initial state turns or stretches a mode by "
+                f"|log lambda| = {angle:.3g} per step (more than {STEP_ANGLE:.3g}: fewer than 4 steps per period "
+                "of its fastest motion)"), AccuracyWarning, stacklevel=3)
 
     def _warn_tolerance(self, applied: np.ndarray) -> None:
         worst = float(applied.max())
@@ -269,9 +334,15 @@ class Simulator:
         buf = np.frombuffer(arr)
         o = HEADER + npar
         arr[HEADER:o] = p
+        singular_map = None
         if state0 is None:
             self.layout.fill_data(arr, buf, o, initial, t0)
             arr[4] = 1.0 if check else 0.0
+            if check and self.functions.legendre is not None:
+                try:
+                    self._check_legendre([buf[o:o + nd]], np.array(p), h)
+                except SingularLegendre as e:
+                    singular_map = e
         else:
             x0, zg0 = self.initial_state(np.array(p), h, state0=state0, check_initial=check, t0=t0, **initial)
             buf[o + nd:o + nd + nx] = x0
@@ -282,10 +353,41 @@ class Simulator:
         tic = time.perf_counter()
         rc = self.kernel.simulate_packed(n, ctypes.addressof(arr), U.ctypes.data if s["u"] else None)
         wall = time.perf_counter() - tic
+        if rc == -4 and state0 is None:
+            c0 = o + nd + nx + nz
+            try:   # the constraints raise here; a singular Legendre map alone is decided by the run
+                self.layout.check_consistency(buf[c0:c0 + s["cons"]].copy(), buf[o:o + nd].copy())
+            except SingularLegendre as e:
+                singular_map = e
+                arr[4] = 0.0   # the same run without the test of the initial data
+                rc = self.kernel.simulate_packed(n, ctypes.addressof(arr), U.ctypes.data if s["u"] else None)
+        if rc == -1 and singular_map is not None:   # it ran, from another motion than the one asked for
+            raise singular_map
+        if singular_map is not None:
+            try:
+                return self._packed_failure(int(rc), buf, n, U, p, h, t0, wall, initial)
+            except SolverError as err:
+                err.add_note(f"At the initial data: {singular_map}")
+                raise
         if rc == -1:
             traj = lazy_trajectory(buf, n, U, p, t0, h, self.tol, wall, self.layout.packed)
             if arr[6]:
                 self._warn_tolerance(traj.extra["tolerance"])
+            col = self.layout.energy[0]
+            base, ninv = self.layout.base, s["inv"]
+            o4 = base + (n + 1) * nx + n * nz + 2 * n
+            if col is not None and self.layout.energy_change(buf[o4 + col:o4 + n * ninv:ninv]) is not None:
+                o1 = base + (n + 1) * nx   # a closer look, on views of the buffer (no copy)
+                what = self.layout.unresolved_energy(buf[o4:o4 + n * ninv].reshape(n, ninv),
+                                                     buf[base:o1].reshape(n + 1, nx), h, 1,
+                                                     buf[o1:o1 + n * nz].reshape(n, nz))
+                if what is not None:
+                    warnings.warn(unresolved_message(self.eqs.name, h, what), AccuracyWarning, stacklevel=3)
+                    return traj
+            if arr[SLOT_NEWTON] > NEWTON_SIGN * n:   # many Newton iterations per step: look closer
+                x0 = buf[o + nd:o + nd + nx].copy()
+                self._check_step_angle(x0, buf[o + nd + nx:o + nd + nx + nz].copy(), U[0] if U.size else None,
+                                       np.array(p), h)
             return traj
         return self._packed_failure(int(rc), buf, n, U, p, h, t0, wall, initial)
 
@@ -308,7 +410,7 @@ class Simulator:
         x0 = buf[o + nd:o + nd + nx].copy()
         if rc == -4:
             c0 = o + nd + nx + nz
-            self.layout.check_consistency(buf[c0:c0 + s["cons"]])
+            self.layout.check_consistency(buf[c0:c0 + s["cons"]], buf[o:o + nd].copy())
         if rc == -5 or rc < 0:
             raise ValueError(f"the initial state {x0} computed from the initial data is not finite "
                              "(check the parameters: e.g. a zero mass or length)")
@@ -338,7 +440,7 @@ class Simulator:
         elif out.reason.startswith("code"):
             what = f"step failed: {failure_reason(int(out.reason[4:]))}"
         elif out.reason == "nonfinite":
-            what = ("residual, unknowns or next state are not finite: the Newton system is singular (e.g. "
+            what = ("residual, unknowns, next state or invariants are not finite: the Newton system is singular (e.g. "
                     "dependent or degenerate constraints, a singular mass matrix) or the dynamics overflowed")
         else:
             what = (f"residual {out.residual:.3e} is above tol = {out.tol:.1e} after "
@@ -453,6 +555,17 @@ class Simulator:
         x, u, p, h, zg = self._step_args(x, u, params, h, zg)
         return self._solve_step(x, u, p, h, zg, "step_map")
 
+    def _linearization_function(self) -> ca.Function:
+        """``lin(x, zg, u, p, h) -> (dx_next/dx, dx_next/du)`` through the Newton step, built once
+        (constructing it costs milliseconds)."""
+        if self._linearization is None:
+            f = self.functions
+            xs, us = ca.MX.sym("x", self._sizes["x"]), ca.MX.sym("u", self._sizes["u"])
+            zs, ps, hs = ca.MX.sym("zg", self._sizes["z"]), ca.MX.sym("p", self._sizes["p"]), ca.MX.sym("h")
+            xn = f.step(xs, zs, us, ps, hs)[0]
+            self._linearization = ca.Function("lin", [xs, zs, us, ps, hs], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+        return self._linearization
+
     def linearize(self, x=None, u=None, params=None, h=None, zg=None, *, state=None):
         """Jacobians A = dx_{k+1}/dx_k, B = dx_{k+1}/du_k of the step map at (x, u).
 
@@ -464,20 +577,28 @@ class Simulator:
         raises SolverError.
         """
         x = self._named_state(x, state, "linearize")
-        if self._linearization is None:  # built once: constructing it costs milliseconds
-            f = self.functions
-            xs, us = ca.MX.sym("x", self._sizes["x"]), ca.MX.sym("u", self._sizes["u"])
-            zs, ps, hs = ca.MX.sym("zg", self._sizes["z"]), ca.MX.sym("p", self._sizes["p"]), ca.MX.sym("h")
-            xn = f.step(xs, zs, us, ps, hs)[0]
-            self._linearization = ca.Function("lin", [xs, zs, us, ps, hs], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+        lin = self._linearization_function()
         x, u, p, h, zg = self._step_args(x, u, params, h, zg)
         _, z = self._solve_step(x, u, p, h, zg, "linearize")
-        A, B = (np.asarray(M, dtype=float) for M in self._linearization(x, z, u, p, h))
+        A, B = (np.asarray(M, dtype=float) for M in lin(x, z, u, p, h))
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
             raise SolverError("linearize: the step's derivatives are not finite at this state")
         return A, B
 
 
+
+
+#: Runs of at least this many steps linearise the step at their initial state first (0.63 ms
+#: for the pendulum: 6 % of its 10^5-step run, ~10 ms; shorter runs are linearised after the
+#: run only when their Newton counts point to unresolved steps, NEWTON_SIGN)
+LINEARIZE_STEPS = 100_000
+#: |log lambda| per step of the linearised step beyond which a mode is not resolved (pi/2: fewer
+#: than 4 steps per period; the midpoint rule turns an oscillation of frequency omega by
+#: 2 atan(h omega / 2), so this is h omega = 2)
+STEP_ANGLE = float(np.pi / 2)
+#: A short run whose steps took more Newton iterations than this on average is linearised after
+#: it (resolved steps take 1-3: the double pendulum at h = 0.01 1.33; the pendulum at h = 100 8-10)
+NEWTON_SIGN = 4.0
 
 
 def _writable_folder(folder) -> bool:

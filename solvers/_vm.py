@@ -70,7 +70,7 @@ class VMKernel:
             Xn = Xc.T.reshape(c, nx)
             Zn, Rn, INVn = Zc.T.reshape(c, nz), Rc.reshape(c), INVc.T.reshape(c, ninv)
             Xprev = np.vstack([np.asarray(x, dtype=float).reshape(1, nx), Xn[:-1]])
-            fail, reason = first_bad(Xn, Zn, Rn), "nonfinite"
+            fail, reason = first_bad(Xn, Zn, Rn, INVn), "nonfinite"   # as the C driver (failure code 5)
             tol_bad = ~(Rn <= self.tol)
             if tol_bad.any() and (fail < 0 or int(np.argmax(tol_bad)) < fail):
                 fail, reason = int(np.argmax(tol_bad)), "tol"

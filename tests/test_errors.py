@@ -165,3 +165,14 @@ def test_failed_step_invariants_are_marked_not_computed(backend, steps):
     E = np.ravel(tr.invariants["energy"])
     assert info.value.step == 4 and np.isnan(E[-1]) and np.isfinite(E[:-1]).all()
     assert tr.residual[-1] > 1e-12 and np.isfinite(tr["q"]).all()
+
+
+@pytest.mark.parametrize("backend", ["c", "vm"])
+def test_overflowing_invariants_fail_the_step_in_both_backends(backend):
+    """v0 = 1e200: the energy p v / 2 overflows. The C driver reported a failed step (code 5), the
+    VM ran on with energy NaN; both raise now, at step 0."""
+    ex = derive.models.pendulum()
+    sim = solvers.compile(derive.euler_lagrange(ex.model, "midpoint"), backend=backend)
+    with pytest.raises(solvers.SolverError, match=r"step 0 .*not finite") as info:
+        sim.run(q0=[1.0], v0=[1e200], h=0.01, steps=5, params=ex.params)
+    assert info.value.step == 0

@@ -20,14 +20,14 @@ from dataclasses import dataclass
 
 __all__ = ["ABI_VERSION", "EntryPoint", "ENTRY_POINTS", "ENTRIES", "bind", "prototype", "casadi_prototypes",
            "NAMED_FUNCTIONS", "HEADER", "SLOT_H", "SLOT_TOL", "SLOT_MAX_ITER", "SLOT_CONS_TOL", "SLOT_MODE",
-           "SLOT_NONFINITE", "SLOT_ABOVE_TOL", "MODE_CHECK", "MODE_START", "RUN_OK", "NO_MEMORY", "START_CODES",
+           "SLOT_NONFINITE", "SLOT_ABOVE_TOL", "SLOT_NEWTON", "MODE_CHECK", "MODE_START", "RUN_OK", "NO_MEMORY", "START_CODES",
            "FAILURES", "NOT_CONVERGED", "SINGULAR", "NONFINITE_JAC", "NONFINITE_RES", "NONFINITE_STATE",
            "EVAL_ERROR", "failure_reason", "failure_kind", "NHIST", "carry_size", "CONSISTENCY_TOL",
            "CASADI_INT", "C_DEFINES"]
 
 #: The generation of this convention. It enters the cache key of every library: raise it whenever
 #: a prototype, a slot or a code below changes, and libraries of older generations are rebuilt.
-ABI_VERSION = 3
+ABI_VERSION = 4
 
 #: ``casadi_int`` of the generated code (``CodeGenerator`` option ``casadi_int``); ctypes reads
 #: the work sizes as 8-byte integers.
@@ -155,6 +155,7 @@ SLOT_CONS_TOL = 3     # in: largest |consistency residual| of accepted initial d
 SLOT_MODE = 4         # in: MODE_CHECK | MODE_START bits
 SLOT_NONFINITE = 5    # out: 1 when the failed step's residual, unknowns or next state are not finite
 SLOT_ABOVE_TOL = 6    # out: how many steps were accepted at a tolerance above tol (round-off)
+SLOT_NEWTON = 7       # out: the Newton iterations of all steps of a run that met tol (their sum)
 MODE_CHECK = 1        # check the consistency residuals of the initial data
 MODE_START = 2        # start from the x0 and zg in the buffer instead of initial data
 
@@ -242,5 +243,5 @@ C_DEFINES: dict[str, int] = {
     "DMECH_NHIST": NHIST,
     "DMECH_HDR": HEADER, "DMECH_SLOT_H": SLOT_H, "DMECH_SLOT_TOL": SLOT_TOL, "DMECH_SLOT_MAX_ITER": SLOT_MAX_ITER,
     "DMECH_SLOT_CONS_TOL": SLOT_CONS_TOL, "DMECH_SLOT_MODE": SLOT_MODE, "DMECH_SLOT_NONFINITE": SLOT_NONFINITE,
-    "DMECH_SLOT_ABOVE_TOL": SLOT_ABOVE_TOL, "DMECH_MODE_CHECK": MODE_CHECK, "DMECH_MODE_START": MODE_START,
+    "DMECH_SLOT_ABOVE_TOL": SLOT_ABOVE_TOL, "DMECH_SLOT_NEWTON": SLOT_NEWTON, "DMECH_MODE_CHECK": MODE_CHECK, "DMECH_MODE_START": MODE_START,
 }

@@ -125,7 +125,7 @@ class TrajectoryProblem:
     (True, (51, 2))
     """
 
-    def __init__(self, eqs: DiscreteEquations, *, N: int, T, running_cost=0, terminal_cost=0,
+    def __init__(self, eqs: DiscreteEquations | Model, *, N: int, T, running_cost=0, terminal_cost=0,
                  initial: Mapping | None = None, final: Mapping | None = None,
                  bounds: Mapping | None = None, path_constraints: Sequence = (),
                  transcription="auto", backend: str | None = None, codegen: bool | None = None,
@@ -280,7 +280,17 @@ class TrajectoryProblem:
             data = dict(zip([f"{n}0" for n in e.initial_data.names],
                             np.split(d0, np.cumsum(list(e.initial_data.sizes.values()))[:-1])))
             try:
-                guess = sim.run(h=h, steps=N, params=params, u=U.T, check_initial=False, **data)
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always", AccuracyWarning)
+                    guess = sim.run(h=h, steps=N, params=params, u=U.T, check_initial=False, **data)
+                unresolved = [w for w in caught if "does not resolve the motion" in str(w.message)]
+                for w in caught:   # other warnings reach the user as they were
+                    if w not in unresolved:
+                        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+                if unresolved:   # an NLP seeded with it starts far from any solution of the dynamics
+                    raise ValueError(f"guess='simulate': the simulation with h = T/N = {h:g} does not follow the "
+                                     f"dynamics ({unresolved[0].message}); give a larger N (a smaller h), "
+                                     "guess='interpolate' or a trajectory")
             except SolverError as err:
                 raise ValueError(f"guess='simulate': the simulation ({sim.backend} backend, tol = {sim.tol:.1e}) "
                                  f"failed ({err}); give guess_tol= (a looser Newton tolerance for the guess), "

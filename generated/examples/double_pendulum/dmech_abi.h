@@ -10,7 +10,7 @@
 #define DMECH_ABI_H
 
 /* The generation of this convention (part of the cache key of every library). */
-#define DMECH_ABI_VERSION 3
+#define DMECH_ABI_VERSION 4
 
 /* Return values of <name>_run and <name>_simulate: -1 when every step met tol, -2 out of memory,
    the other negative codes from <name>_simulate's start from initial data, else (>= 0) the index
@@ -45,6 +45,7 @@
 #define DMECH_SLOT_MODE 4        /* in: DMECH_MODE_* bits */
 #define DMECH_SLOT_NONFINITE 5   /* out: the failed step's outputs are not finite */
 #define DMECH_SLOT_ABOVE_TOL 6   /* out: steps accepted at a tolerance above tol (round-off) */
+#define DMECH_SLOT_NEWTON 7      /* out: Newton iterations of all steps of a run that met tol */
 #define DMECH_MODE_CHECK 1       /* check the consistency residuals of the initial data */
 #define DMECH_MODE_START 2       /* start from the x0 and zg in B instead of initial data */
 

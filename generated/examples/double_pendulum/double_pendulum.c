@@ -34,6 +34,9 @@ extern "C" {
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
+#define casadi_fabs CASADI_PREFIX(fabs)
+#define casadi_fmax CASADI_PREFIX(fmax)
+#define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -58,6 +61,33 @@ extern "C" {
 #endif
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
+
+casadi_real casadi_fabs(casadi_real x) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>0 ? x : -x;
+#else
+  return fabs(x);
+#endif
+}
+
+casadi_real casadi_fmin(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x<y ? x : y;
+#else
+  return fmin(x, y);
+#endif
+}
+
+casadi_real casadi_fmax(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>y ? x : y;
+#else
+  return fmax(x, y);
+#endif
+}
 
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void double_pendulum_casadi_version(int* major, int* minor, int* patch) {
@@ -929,10 +959,10 @@ CASADI_SYMBOL_EXPORT int double_pendulum_invariants_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* double_pendulum_init:(d[4],p[5],h)->(x0[4],zg0[2],cons[0]) */
+/* double_pendulum_init:(d[4],p[5],h)->(x0[4],zg0[2],cons) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14;
+  casadi_real a12, a13, a14, a15, a16, a17;
   a00=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a00;
   a01=arg[0]? arg[0][1] : 0;
@@ -953,41 +983,117 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=arg[1]? arg[1][1] : 0;
   a10=(a08*a10);
   a05=(a05*a10);
-  a03=(a03*a05);
-  a03=(a02*a03);
-  a11=cos(a00);
-  a12=(a04*a02);
-  a12=(a12*a11);
-  a13=(a06*a07);
-  a14=cos(a01);
-  a13=(a13*a14);
-  a12=(a12+a13);
-  a12=(2.*a12);
-  a12=(a12*a10);
-  a11=(a11*a12);
+  a11=(a03*a05);
   a11=(a02*a11);
-  a03=(a03+a11);
-  a11=(2.*a04);
-  a02=casadi_sq(a02);
-  a10=arg[1]? arg[1][0] : 0;
-  a08=(a08*a10);
-  a02=(a02*a08);
-  a11=(a11*a02);
-  a03=(a03+a11);
-  if (res[0]!=0) res[0][2]=a03;
-  a09=(a09*a05);
-  a09=(a07*a09);
-  a14=(a14*a12);
-  a07=(a07*a14);
-  a09=(a09+a07);
-  if (res[0]!=0) res[0][3]=a09;
-  a09=arg[2]? arg[2][0] : 0;
-  a04=(a04*a09);
+  a12=cos(a00);
+  a13=(a04*a02);
+  a13=(a13*a12);
+  a14=(a06*a07);
+  a15=cos(a01);
+  a14=(a14*a15);
+  a13=(a13+a14);
+  a13=(2.*a13);
+  a13=(a13*a10);
+  a14=(a12*a13);
+  a14=(a02*a14);
+  a11=(a11+a14);
+  a14=(2.*a04);
+  a16=casadi_sq(a02);
+  a17=arg[1]? arg[1][0] : 0;
+  a08=(a08*a17);
+  a16=(a16*a08);
+  a14=(a14*a16);
+  a11=(a11+a14);
+  if (res[0]!=0) res[0][2]=a11;
+  a05=(a09*a05);
+  a05=(a07*a05);
+  a13=(a15*a13);
+  a13=(a07*a13);
+  a05=(a05+a13);
+  if (res[0]!=0) res[0][3]=a05;
+  a05=arg[2]? arg[2][0] : 0;
+  a04=(a04*a05);
   a00=(a00+a04);
   if (res[1]!=0) res[1][0]=a00;
-  a06=(a06*a09);
+  a06=(a06*a05);
   a01=(a01+a06);
   if (res[1]!=0) res[1][1]=a01;
+  a01=(a03*a02);
+  a01=(2.*a01);
+  a01=(a10*a01);
+  a06=(a03*a01);
+  a06=(a02*a06);
+  a05=(a12*a02);
+  a05=(2.*a05);
+  a05=(a10*a05);
+  a00=(a12*a05);
+  a00=(a02*a00);
+  a06=(a06+a00);
+  a16=(2.*a16);
+  a06=(a06+a16);
+  a16=casadi_fabs(a06);
+  a01=(a09*a01);
+  a01=(a07*a01);
+  a05=(a15*a05);
+  a05=(a07*a05);
+  a01=(a01+a05);
+  a05=casadi_fabs(a01);
+  a16=(a16<a05);
+  a05=(a16?a01:0);
+  a00=(!a16);
+  a00=(a00?a06:0);
+  a05=(a05+a00);
+  a00=casadi_fabs(a05);
+  a04=(a09*a07);
+  a04=(2.*a04);
+  a04=(a10*a04);
+  a03=(a03*a04);
+  a03=(a02*a03);
+  a13=(a15*a07);
+  a13=(2.*a13);
+  a10=(a10*a13);
+  a12=(a12*a10);
+  a02=(a02*a12);
+  a03=(a03+a02);
+  a02=(a16?a03:0);
+  a12=(!a16);
+  a09=(a09*a04);
+  a09=(a07*a09);
+  a15=(a15*a10);
+  a07=(a07*a15);
+  a09=(a09+a07);
+  a12=(a12?a09:0);
+  a02=(a02+a12);
+  a12=0.;
+  a12=(a05==a12);
+  a12=(!a12);
+  a07=(a16?a06:0);
+  a15=(!a16);
+  a15=(a15?a01:0);
+  a07=(a07+a15);
+  a07=(a07/a05);
+  a05=(a16?a09:0);
+  a16=(!a16);
+  a16=(a16?a03:0);
+  a05=(a05+a16);
+  a07=(a07*a05);
+  a12=(a12?a07:0);
+  a02=(a02-a12);
+  a02=casadi_fabs(a02);
+  a00=casadi_fmin(a00,a02);
+  a02=4.4408920985006262e-16;
+  a06=casadi_fabs(a06);
+  a01=casadi_fabs(a01);
+  a06=casadi_fmax(a06,a01);
+  a03=casadi_fabs(a03);
+  a06=casadi_fmax(a06,a03);
+  a09=casadi_fabs(a09);
+  a06=casadi_fmax(a06,a09);
+  a02=(a02*a06);
+  a00=(a00<=a02);
+  a02=1.;
+  a00=(a00?a02:0);
+  if (res[2]!=0) res[2][0]=a00;
   return 0;
 }
 
@@ -1049,7 +1155,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* double_pendulum_init_sparsity_out(casadi_
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s0;
-    case 2: return casadi_s2;
+    case 2: return casadi_s4;
     default: return 0;
   }
 }

@@ -11,7 +11,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_NP 5
 #define DOUBLE_PENDULUM_ND 4
 #define DOUBLE_PENDULUM_NINV 1
-#define DOUBLE_PENDULUM_NCONS 0
+#define DOUBLE_PENDULUM_NCONS 1
 #define DOUBLE_PENDULUM_TOL 1e-12
 #define DOUBLE_PENDULUM_MAX_ITER 50
 /* |initial-data residual| above which the initial data are off the constraint set */
@@ -41,7 +41,7 @@ int double_pendulum_residual_jacobian_eval(const casadi_real* z, const casadi_re
 int double_pendulum_jacobian_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* drdz);
 /* z[2], x[4], u[0], p[5], h[1] -> inv[1] (dense, column-major); 0 on success */
 int double_pendulum_invariants_eval(const casadi_real* z, const casadi_real* x, const casadi_real* u, const casadi_real* p, const casadi_real* h, casadi_real* inv);
-/* d[4], p[5], h[1] -> x0[4], zg0[2], cons[0] (dense, column-major); 0 on success */
+/* d[4], p[5], h[1] -> x0[4], zg0[2], cons[1] (dense, column-major); 0 on success */
 int double_pendulum_init_eval(const casadi_real* d, const casadi_real* p, const casadi_real* h, casadi_real* x0, casadi_real* zg0, casadi_real* cons);
 
 #ifdef __cplusplus

@@ -21,7 +21,7 @@
 #define NU 0
 #define NP 5
 #define ND 4
-#define NC 0
+#define NC 1
 #define NINV 1
 #define DMECH_RTOL 4e-15
 #define DMECH_KEEP_JAC 0

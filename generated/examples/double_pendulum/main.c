@@ -32,6 +32,7 @@ static const struct {
   const char* what;
   int first, end;
 } demo_constraints[] = {
+  {"Legendre map", 0, 1},
   {NULL, 0, 0}
 };
 

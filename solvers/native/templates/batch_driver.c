@@ -130,7 +130,8 @@ long long DMECH_FN(simulate)(long long n, const double* D, const double* x0in, c
 /* <name>_simulate on one buffer B (one ctypes call with three arguments from Python):
    B = [DMECH_HDR header slots (dmech_abi.h: h, tol, max_iter, cons_tol, mode, then the outputs
         nonfinite and above_tol), P (NP), D (ND), x0 (NX), zg (NZ), cons (NC), X ((n+1) NX),
-        Z (n NZ), R (n), TOL (n), INV (n NINV), NIT (n, as int64)].
+        Z (n NZ), R (n), TOL (n), INV (n NINV), NIT (n, as int64)]; B[DMECH_SLOT_NEWTON] receives
+   the sum of NIT of a run that met tol.
    mode DMECH_MODE_CHECK: check the consistency residuals; DMECH_MODE_START: start from the x0
    and zg in B. */
 long long DMECH_FN(simulate_packed)(long long n, double* B, const double* U) {
@@ -152,6 +153,12 @@ long long DMECH_FN(simulate_packed)(long long n, double* B, const double* U) {
                           mode & DMECH_MODE_CHECK, X, Z, R, INV, NIT, TOL, x0, zg, cons, info);
   B[DMECH_SLOT_NONFINITE] = (double) info[0];
   B[DMECH_SLOT_ABOVE_TOL] = (double) info[1];
+  B[DMECH_SLOT_NEWTON] = 0.0;
+  if (rc == DMECH_RUN_OK) {   /* their sum: many iterations per step point to unresolved steps */
+    long long k, total = 0;
+    for (k = 0; k < n; ++k) total += NIT[k];
+    B[DMECH_SLOT_NEWTON] = (double) total;
+  }
   return rc;
 }
 
