@@ -281,3 +281,17 @@ def test_frames_are_checked(chain):
     with pytest.raises(ValueError, match="at least 2"):
         solvers.animate(traj, derive.models.double_pendulum(), frames=1)
     assert len(solvers.animate(traj, derive.models.double_pendulum(), frames=None).steps) == traj.steps + 1
+
+
+def test_acrobot_model_animates_from_its_points_and_conserves_energy_unforced():
+    """derive.models.acrobot: u = 0 conserves the energy (midpoint, bounded error); the animation
+    from the example's points puts the tip at the closed-form position of the relative-angle chain."""
+    ex = derive.models.acrobot()
+    sim = solvers.compile(derive.euler_lagrange(ex.model, "midpoint"), backend="vm")
+    tr = sim.run(q0=[0.5, 0.3], v0=[0.0, 0.0], h=0.01, steps=300, params=ex.params, u=[0.0])
+    E = np.ravel(tr.invariants["energy"])
+    assert np.ptp(E) <= 1e-3 * abs(E).max()
+    anim = solvers.animate(tr, ex, frames=5)
+    q = np.asarray(tr["q"])[anim.steps]
+    tip = np.stack([np.sin(q[:, 0]) + np.sin(q[:, 0] + q[:, 1]), -np.cos(q[:, 0]) - np.cos(q[:, 0] + q[:, 1])], axis=1)
+    np.testing.assert_allclose(anim.positions[:, -1, :], tip, atol=1e-12)

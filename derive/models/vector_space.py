@@ -81,6 +81,29 @@ def knife_edge() -> Example[Model]:
     return Example(model, {m: 1.0, J: 1.0, g: 9.81, alpha: 0.3}, "knife edge on an inclined plane")
 
 
+def acrobot() -> Example[Model]:
+    """Acrobot: a double pendulum actuated at the elbow only (Spong, IEEE Control Systems 15(1),
+    1995), with point masses m1, m2 at the ends of massless links l1, l2.
+
+    q = (theta1, theta2): theta1 the shoulder angle from the downward vertical, theta2 the elbow
+    angle relative to link 1; the input u is the elbow torque (generalised forces (0, u)). Hanging
+    at rest is q = (0, 0), balanced upright q = (pi, 0).
+    """
+    q, v = coordinates("theta1 theta2")
+    (u,) = inputs("u")
+    m1, m2, l1, l2, g = sp.symbols("m1 m2 l1 l2 g", positive=True)
+    th1, th2 = q
+    elbow = (l1 * sp.sin(th1), -l1 * sp.cos(th1))
+    tip = (elbow[0] + l2 * sp.sin(th1 + th2), elbow[1] - l2 * sp.cos(th1 + th2))
+    w1, w12 = v[0], v[0] + v[1]
+    T = m1 * l1**2 * w1**2 / 2 + m2 * ((l1 * sp.cos(th1) * w1 + l2 * sp.cos(th1 + th2) * w12)**2
+                                       + (l1 * sp.sin(th1) * w1 + l2 * sp.sin(th1 + th2) * w12)**2) / 2
+    V = m1 * g * elbow[1] + m2 * g * tip[1]
+    model = Model(q, v, lagrangian=T - V, params=[m1, m2, l1, l2, g], forces=[0, u], inputs=[u], name="acrobot")
+    return Example(model, {m1: 1.0, m2: 1.0, l1: 1.0, l2: 1.0, g: 9.81}, "acrobot (Spong 1995)",
+                   points=((sp.S.Zero, sp.S.Zero), elbow, tip))   # shoulder, elbow, tip
+
+
 def cart_pole() -> Example[Model]:
     """Cart-pole (Kelly, SIAM Review 59(4) 2017, §6 and Appendix E), horizontal force u on the cart.
 
