@@ -242,10 +242,16 @@ class RunLayout:
         if len(E) <= 64:
             El = E.tolist()
             hi, lo = max(El), min(El)
-            change = hi - lo if self.conservative else max(abs(b - a) for a, b in zip(El, El[1:]))
+            jump = 0.0 if self.conservative else max(abs(b - a) for a, b in zip(El, El[1:]))
         else:
             hi, lo = float(E.max()), float(E.min())
-            change = hi - lo if self.conservative else float(np.abs(np.diff(E)).max())
+            jump = 0.0 if self.conservative else float(np.abs(np.diff(E)).max())
+        return self.energy_change_of(lo, hi, jump)
+
+    def energy_change_of(self, lo: float, hi: float, jump: float) -> float | None:
+        """:meth:`energy_change` from the energies' range [lo, hi] and largest one-step change
+        ``jump`` (what the compiled short run computes in C, see ``_abi.SLOT_E_MIN``)."""
+        change = hi - lo if self.conservative else jump
         bound = ENERGY_DRIFT if self.conservative else ENERGY_JUMP
         if not change > max(bound * max(abs(hi), abs(lo)), ENERGY_FLOOR):
             return None

@@ -32,7 +32,8 @@ from ._params import real_array
 from ._progress import AccuracyWarning, progress_bar, warn_once
 from ._trajectory import BatchTrajectory, SolverError, Trajectory, lazy_trajectory
 from ._vm import VMKernel
-from .native._abi import CONSISTENCY_TOL, HEADER, SLOT_NEWTON, failure_kind, failure_reason
+from .native._abi import (CONSISTENCY_TOL, HEADER, SLOT_E_JUMP, SLOT_E_MAX, SLOT_E_MIN, SLOT_ENERGY, SLOT_NEWTON,
+                          failure_kind, failure_reason)
 from .native._batch_driver import batch_source
 from .native._codegen import (DEFAULT_CFLAGS, CompileError, Library, build_library, build_sources, find_compiler,
                               library_sources, open_library, warn_fallback)
@@ -350,6 +351,8 @@ class Simulator:
             arr[4] = 2.0
         U = self.layout.inputs(u, n)
         arr[0], arr[1], arr[2], arr[3] = h, self.tol, float(self.functions.max_iter), CONSISTENCY_TOL
+        col = self.layout.energy[0]
+        arr[SLOT_ENERGY] = -1.0 if col is None else float(col)   # its range comes back from C
         tic = time.perf_counter()
         rc = self.kernel.simulate_packed(n, ctypes.addressof(arr), U.ctypes.data if s["u"] else None)
         wall = time.perf_counter() - tic
@@ -373,10 +376,10 @@ class Simulator:
             traj = lazy_trajectory(buf, n, U, p, t0, h, self.tol, wall, self.layout.packed)
             if arr[6]:
                 self._warn_tolerance(traj.extra["tolerance"])
-            col = self.layout.energy[0]
             base, ninv = self.layout.base, s["inv"]
             o4 = base + (n + 1) * nx + n * nz + 2 * n
-            if col is not None and self.layout.energy_change(buf[o4 + col:o4 + n * ninv:ninv]) is not None:
+            if col is not None and n > 1 and self.layout.energy_change_of(
+                    arr[SLOT_E_MIN], arr[SLOT_E_MAX], arr[SLOT_E_JUMP]) is not None:
                 o1 = base + (n + 1) * nx   # a closer look, on views of the buffer (no copy)
                 what = self.layout.unresolved_energy(buf[o4:o4 + n * ninv].reshape(n, ninv),
                                                      buf[base:o1].reshape(n + 1, nx), h, 1,

@@ -106,7 +106,7 @@ def _header_defines() -> dict[str, str]:
 def test_abi_header_defines_exactly_the_python_values():
     found = {k: int(v.strip("()")) for k, v in _header_defines().items()}
     assert found == _abi.C_DEFINES
-    assert _abi.HEADER == 8 and _abi.START_CODES[_abi.NO_MEMORY] == "memory"
+    assert _abi.HEADER == 12 and _abi.START_CODES[_abi.NO_MEMORY] == "memory"
 
 
 @needs_cc

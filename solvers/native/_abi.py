@@ -20,14 +20,14 @@ from dataclasses import dataclass
 
 __all__ = ["ABI_VERSION", "EntryPoint", "ENTRY_POINTS", "ENTRIES", "bind", "prototype", "casadi_prototypes",
            "NAMED_FUNCTIONS", "HEADER", "SLOT_H", "SLOT_TOL", "SLOT_MAX_ITER", "SLOT_CONS_TOL", "SLOT_MODE",
-           "SLOT_NONFINITE", "SLOT_ABOVE_TOL", "SLOT_NEWTON", "MODE_CHECK", "MODE_START", "RUN_OK", "NO_MEMORY", "START_CODES",
+           "SLOT_NONFINITE", "SLOT_ABOVE_TOL", "SLOT_NEWTON", "SLOT_ENERGY", "SLOT_E_MIN", "SLOT_E_MAX", "SLOT_E_JUMP", "MODE_CHECK", "MODE_START", "RUN_OK", "NO_MEMORY", "START_CODES",
            "FAILURES", "NOT_CONVERGED", "SINGULAR", "NONFINITE_JAC", "NONFINITE_RES", "NONFINITE_STATE",
            "EVAL_ERROR", "failure_reason", "failure_kind", "NHIST", "carry_size", "CONSISTENCY_TOL",
            "CASADI_INT", "C_DEFINES"]
 
 #: The generation of this convention. It enters the cache key of every library: raise it whenever
 #: a prototype, a slot or a code below changes, and libraries of older generations are rebuilt.
-ABI_VERSION = 4
+ABI_VERSION = 5
 
 #: ``casadi_int`` of the generated code (``CodeGenerator`` option ``casadi_int``); ctypes reads
 #: the work sizes as 8-byte integers.
@@ -147,7 +147,7 @@ def casadi_prototypes(function: str) -> str:
 
 # -- the packed buffer of <name>_simulate_packed ------------------------------------------------------
 #: doubles before the parameters in the buffer of ``<name>_simulate_packed``
-HEADER = 8
+HEADER = 12
 SLOT_H = 0            # in: the step h
 SLOT_TOL = 1          # in: the Newton tolerance
 SLOT_MAX_ITER = 2     # in: Newton iterations per step (as a double)
@@ -156,6 +156,10 @@ SLOT_MODE = 4         # in: MODE_CHECK | MODE_START bits
 SLOT_NONFINITE = 5    # out: 1 when the failed step's residual, unknowns or next state are not finite
 SLOT_ABOVE_TOL = 6    # out: how many steps were accepted at a tolerance above tol (round-off)
 SLOT_NEWTON = 7       # out: the Newton iterations of all steps of a run that met tol (their sum)
+SLOT_ENERGY = 8       # in: the energy's column in the invariants, -1 for none
+SLOT_E_MIN = 9        # out: the energy's smallest value over a run that met tol
+SLOT_E_MAX = 10       # out: its largest value
+SLOT_E_JUMP = 11      # out: its largest change in one step
 MODE_CHECK = 1        # check the consistency residuals of the initial data
 MODE_START = 2        # start from the x0 and zg in the buffer instead of initial data
 
@@ -243,5 +247,7 @@ C_DEFINES: dict[str, int] = {
     "DMECH_NHIST": NHIST,
     "DMECH_HDR": HEADER, "DMECH_SLOT_H": SLOT_H, "DMECH_SLOT_TOL": SLOT_TOL, "DMECH_SLOT_MAX_ITER": SLOT_MAX_ITER,
     "DMECH_SLOT_CONS_TOL": SLOT_CONS_TOL, "DMECH_SLOT_MODE": SLOT_MODE, "DMECH_SLOT_NONFINITE": SLOT_NONFINITE,
-    "DMECH_SLOT_ABOVE_TOL": SLOT_ABOVE_TOL, "DMECH_SLOT_NEWTON": SLOT_NEWTON, "DMECH_MODE_CHECK": MODE_CHECK, "DMECH_MODE_START": MODE_START,
+    "DMECH_SLOT_ABOVE_TOL": SLOT_ABOVE_TOL, "DMECH_SLOT_NEWTON": SLOT_NEWTON, "DMECH_SLOT_ENERGY": SLOT_ENERGY,
+    "DMECH_SLOT_E_MIN": SLOT_E_MIN, "DMECH_SLOT_E_MAX": SLOT_E_MAX, "DMECH_SLOT_E_JUMP": SLOT_E_JUMP,
+    "DMECH_MODE_CHECK": MODE_CHECK, "DMECH_MODE_START": MODE_START,
 }

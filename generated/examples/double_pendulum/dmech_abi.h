@@ -10,7 +10,7 @@
 #define DMECH_ABI_H
 
 /* The generation of this convention (part of the cache key of every library). */
-#define DMECH_ABI_VERSION 4
+#define DMECH_ABI_VERSION 5
 
 /* Return values of <name>_run and <name>_simulate: -1 when every step met tol, -2 out of memory,
    the other negative codes from <name>_simulate's start from initial data, else (>= 0) the index
@@ -37,7 +37,7 @@
 #define DMECH_CARRY_SIZE(nz) ((nz) * (nz) + (DMECH_NHIST + 2) * (nz) + 5)
 
 /* The packed buffer B of <name>_simulate_packed: DMECH_HDR header slots, then the blocks. */
-#define DMECH_HDR 8
+#define DMECH_HDR 12
 #define DMECH_SLOT_H 0           /* in: the step h */
 #define DMECH_SLOT_TOL 1         /* in: the Newton tolerance */
 #define DMECH_SLOT_MAX_ITER 2    /* in: Newton iterations per step */
@@ -46,6 +46,10 @@
 #define DMECH_SLOT_NONFINITE 5   /* out: the failed step's outputs are not finite */
 #define DMECH_SLOT_ABOVE_TOL 6   /* out: steps accepted at a tolerance above tol (round-off) */
 #define DMECH_SLOT_NEWTON 7      /* out: Newton iterations of all steps of a run that met tol */
+#define DMECH_SLOT_ENERGY 8      /* in: the energy's column in the invariants, -1 for none */
+#define DMECH_SLOT_E_MIN 9       /* out: the energy's smallest value over a run that met tol */
+#define DMECH_SLOT_E_MAX 10      /* out: its largest value */
+#define DMECH_SLOT_E_JUMP 11     /* out: its largest change in one step */
 #define DMECH_MODE_CHECK 1       /* check the consistency residuals of the initial data */
 #define DMECH_MODE_START 2       /* start from the x0 and zg in B instead of initial data */
 

@@ -131,7 +131,8 @@ long long DMECH_FN(simulate)(long long n, const double* D, const double* x0in, c
    B = [DMECH_HDR header slots (dmech_abi.h: h, tol, max_iter, cons_tol, mode, then the outputs
         nonfinite and above_tol), P (NP), D (ND), x0 (NX), zg (NZ), cons (NC), X ((n+1) NX),
         Z (n NZ), R (n), TOL (n), INV (n NINV), NIT (n, as int64)]; B[DMECH_SLOT_NEWTON] receives
-   the sum of NIT of a run that met tol.
+   the sum of NIT of a run that met tol, and with B[DMECH_SLOT_ENERGY] = c >= 0 the slots
+   DMECH_SLOT_E_MIN/E_MAX/E_JUMP the range and largest one-step change of INV column c.
    mode DMECH_MODE_CHECK: check the consistency residuals; DMECH_MODE_START: start from the x0
    and zg in B. */
 long long DMECH_FN(simulate_packed)(long long n, double* B, const double* U) {
@@ -158,6 +159,20 @@ long long DMECH_FN(simulate_packed)(long long n, double* B, const double* U) {
     long long k, total = 0;
     for (k = 0; k < n; ++k) total += NIT[k];
     B[DMECH_SLOT_NEWTON] = (double) total;
+    if (B[DMECH_SLOT_ENERGY] >= 0 && n > 0) {   /* the energy's range and largest one-step change */
+      const double* E = INV + (long long) B[DMECH_SLOT_ENERGY];
+      double lo = E[0], hi = E[0], jump = 0.0;
+      for (k = 1; k < n; ++k) {
+        double e = E[k * NINV], d = e - E[(k - 1) * NINV];
+        if (e < lo) lo = e;
+        if (e > hi) hi = e;
+        if (d < 0) d = -d;
+        if (d > jump) jump = d;
+      }
+      B[DMECH_SLOT_E_MIN] = lo;
+      B[DMECH_SLOT_E_MAX] = hi;
+      B[DMECH_SLOT_E_JUMP] = jump;
+    }
   }
   return rc;
 }
