@@ -276,34 +276,10 @@ def test_the_abi_generation_is_part_of_the_cache_key(tmp_path, monkeypatch):
     assert (a.folder / "dmech_abi.h").is_file() and a.cdll.dmech_probe_add(2, 3) == 5
 
 
-class _FailingFile:
-    """A file whose write stores half of the data and then fails, as on a full disk."""
-
-    def __init__(self, f):
-        self.f = f
-
-    def write(self, data):
-        self.f.write(data[: len(data) // 2])
-        raise OSError(28, "No space left on device")
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.f.close()
-
-
-def _failing_fdopen(real):
-    return lambda fd, *a, **k: _FailingFile(real(fd, *a, **k))
-
-
-def test_a_write_failing_mid_way_leaves_no_entry_and_the_next_build_works(tmp_path, monkeypatch):
-    real = os.fdopen
-    monkeypatch.setattr(os, "fdopen", _failing_fdopen(real))
-    with pytest.raises(CacheError, match="writing the sources of probe2 into the compile cache .*No space left"):
+def test_a_write_failing_mid_way_leaves_no_entry_and_the_next_build_works(tmp_path, full_disk):
+    with full_disk, pytest.raises(CacheError, match="writing the sources of probe2 into the compile cache .*No space left"):
         build_sources("probe2", _C, "", directory=tmp_path)
     assert [p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock")] == []   # no entry, no build folder
-    monkeypatch.setattr(os, "fdopen", real)
     with warnings.catch_warnings():
         warnings.simplefilter("error")                           # a clean first build: no "corrupt" warning
         lib = build_sources("probe2", _C, "", directory=tmp_path)

@@ -103,33 +103,13 @@ def test_a_read_only_home_is_a_cache_error_naming_dmech_cache(tmp_path):
 
 # -- exported files are replaced atomically ---------------------------------------------------------
 
-class _FailingFile:
-    """A file whose write stores half of the data and then fails, as on a full disk."""
-
-    def __init__(self, f):
-        self.f = f
-
-    def write(self, data):
-        self.f.write(data[: len(data) // 2])
-        raise OSError(28, "No space left on device")
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.f.close()
-
-
-def test_an_export_failing_mid_write_leaves_the_old_files_intact(tmp_path, monkeypatch):
+def test_an_export_failing_mid_write_leaves_the_old_files_intact(tmp_path, full_disk):
     ex = derive.models.pendulum()
     eqs = derive.euler_lagrange(ex.model, "midpoint")
     folder = solvers.export_c(eqs, tmp_path / "out")
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
-    real = os.fdopen
-    monkeypatch.setattr(os, "fdopen", lambda fd, *a, **k: _FailingFile(real(fd, *a, **k)))
-    with pytest.raises(OSError, match="No space left"):
+    with full_disk, pytest.raises(OSError, match="No space left"):
         solvers.export_c(derive.euler_lagrange(ex.model, "trapezoid"), folder)
-    monkeypatch.setattr(os, "fdopen", real)
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before     # intact, no temporary file left
     mode = stat.S_IMODE((folder / "main.c").stat().st_mode)
     assert mode & 0o600 == 0o600 and not mode & 0o002
