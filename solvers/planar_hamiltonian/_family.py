@@ -269,18 +269,9 @@ class OrbitFamily:
         return (0.0, self.r_end)
 
     def resolved_interval(self) -> tuple[float, float]:
-        """The part of :meth:`family_interval` where ``steps`` resolve the orbits: the queries
-        (:meth:`period`, :meth:`period_derivative`, :meth:`orbit`, :meth:`autonomous`, :meth:`green`)
-        accept alpha there and raise :class:`MelnikovError` outside.
+        """The part of :meth:`family_interval` where ``steps`` resolve the orbits.
 
-        Near a separatrix dt/dpsi is sharply peaked about the saddle, with a width that shrinks to 0.
-        Once an RK8 step is wider than the peak, T_N and T_2N are both wrong by orders of magnitude and
-        |T_N - T_2N|/T is no error bound (Duffing well, 800 steps: T(-1e-12) = 123483 against the exact
-        30.40, estimate 3). So the estimate is checked at the distances ``_DELTAS`` (10^(-k/4) of the
-        family's width, k = 1, 2, ...) from the centre side outwards, and the interval ends at the
-        last one before the first where it exceeds ``PERIOD_TOL`` = 1e-8 (Duffing well, 800 steps:
-        H <= -7.9e-5 of (-0.25, 0), where T is within 1.3e-9 of the exact period). Raise ``steps``
-        to come closer.
+        Documented at :meth:`MelnikovAnalysis.resolved_interval`, which calls it.
         """
         self._verify_to(0.0)
         a_c, a_e = self.centre_end()

@@ -23,16 +23,7 @@ __all__ = ["homoclinic", "manifold_splitting"]
 def homoclinic(family: OrbitFamily, direction=None, rho: float = 1e-6, tol: float = 1e-10) -> HomoclinicMelnikov:
     """The homoclinic (or heteroclinic) Melnikov function along the separatrix ending the family.
 
-    The separatrix is the level H = h_s of the saddle found at the family's end; q0(0) is its
-    point on the ray centre + r d (d = ``direction``, default the section direction). Each half
-    (t > 0 and t < 0) is integrated in time from q0(0) by the compiled RK8 (projected onto
-    H = h_s after every step) until |q0 - saddle| < ``rho``; the rest of the integral is the
-    linearised tail rho (Hess(p) v . g_j(p)) e^{i j nu t1} / (|mu| -+ i j nu), error O(rho^2).
-
-    Raises
-    ------
-    MelnikovError
-        If the family does not end at a saddle (no separatrix), or the ray meets the saddle itself.
+    Documented at :meth:`MelnikovAnalysis.homoclinic`, which calls it.
     """
     if family.end.kind != "separatrix":
         raise MelnikovError(f"the family of periodic orbits does not end at a saddle ({family.end.note}): there is "

@@ -129,22 +129,7 @@ def homoclinic_verdict(family: OrbitFamily, hm: HomoclinicMelnikov | None = None
 def first_integral_test(family: OrbitFamily, samples: int = 16, tol: float = 1e-10) -> FirstIntegralObstruction:
     """Motonaga & Yagasaki (arXiv:2108.08026): no first integral analytic in eps tending to a function of H.
 
-    Their result: such a first integral does not exist near the unperturbed periodic orbits if
-    the subharmonic Melnikov functions are not identically zero there (on connected open
-    sets). Checked on the whole ``alpha_range``:
-
-    - (F1) (M1)-(M3) hold (a verified analytic family with T' != 0);
-    - (F2) T' has one sign at ``samples`` orbits (T strictly monotone), so the resonances
-      T = 2 pi l/(m nu) are dense in the range: every orbit is a limit of resonant ones
-      (g autonomous: not needed, M(alpha) is defined on every orbit);
-    - (F3) the mean c_0 = m int_0^T grad H . g_0 dt of every M^{m/l} (g_0 the theta-mean of g)
-      is non-zero on the range: proved by Green (c_0 = -sigma m iint div g_0, div g_0 of
-      one sign decided by sympy; fails, proved, when div g_0 = 0 identically), else sampled at
-      ``samples`` orbits (then "sampled").
-
-    Then M^{m/l} is not identically zero on a dense set of resonances in an open set of orbits.
-    With c_0 = 0 (e.g. no damping) only finitely many progressions of resonances have
-    non-zero M^{m/l}; they are not dense and the result does not apply.
+    Documented at :meth:`MelnikovAnalysis.first_integral_test`, which calls it.
     """
     hyp = hypotheses(family, samples)
     a1, a2 = family.alpha_range
